@@ -1,0 +1,1 @@
+"""Thin rclpy nodes of VoxAfford and their entry points: adapter -> core -> adapter."""
