@@ -49,6 +49,8 @@ setup(
     entry_points={
         "console_scripts": [
             f"cloud_inspector = {PACKAGE}.cloud_inspector:main",
+            f"bag_record = {PACKAGE}.bag_record:main",
+            f"bag_play = {PACKAGE}.bag_play:main",
         ],
     },
 )

@@ -63,7 +63,6 @@ def parameter_specs(cls: type, prefix: str = "") -> list[_Spec]:
     """The parameters that :func:`declare_config` declares for ``cls`` (nested ones dotted)."""
     specs: list[_Spec] = []
     hints = typing.get_type_hints(cls)
-    defaults = cls()
     for f in dataclasses.fields(cls):
         if not f.init:
             continue
@@ -74,7 +73,10 @@ def parameter_specs(cls: type, prefix: str = "") -> list[_Spec]:
                 specs.append(dataclasses.replace(sub, path=(f.name, *sub.path)))
             continue
         ptype, is_tuple = _param_type(annotation, cls.__name__, f.name)
-        default = getattr(defaults, f.name)
+        # Field defaults, not cls(): a config may be invalid until a required value is given.
+        default = f.default if f.default_factory is dataclasses.MISSING else f.default_factory()
+        if default is dataclasses.MISSING:
+            raise TypeError(f"{cls.__name__}.{f.name} needs a default to become a ROS parameter")
         specs.append(
             _Spec(
                 name=name,
