@@ -1,0 +1,184 @@
+"""Perception front end vs the naive Open3D chain, on three 640 x 576 depth clouds.
+
+The scene is ``voxafford_core.perception.synthetic.render_scene``: a table, a mug near the
+workspace centre, three clutter objects, the floor, walls and the robot's base, seen by three
+depth cameras (368,640 points each, with range-dependent noise, 2 % dropouts as NaN and flying
+pixels). Both chains start from the same camera-frame float32 arrays and end at the target
+object's points:
+
+- ours: ``PerceptionPipeline.process`` (defaults, 5 mm voxels);
+- naive: numpy -> Open3D clouds, transform, fuse, drop non-finite, crop, 5 mm voxel grid,
+  statistical outlier removal (20 neighbours, 2 sigma), RANSAC plane (1000 iterations), points
+  above the plane band, DBSCAN, the cluster nearest the workspace centre.
+
+Prints a table of median / p95 per chain and stage, the agreement of the two object clouds
+(overlap within one voxel, both ways, and the IoU that implies) and each one's precision /
+recall against the rendered ground truth; the last line is one JSON object.
+
+Run: ``PYTHONPATH=. python bench/perception.py [--repeats 20]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import open3d as o3d
+
+from voxafford_core.perception import PerceptionConfig, PerceptionPipeline
+from voxafford_core.perception.synthetic import render_scene
+
+
+def naive_open3d(scene, cfg: PerceptionConfig) -> tuple[np.ndarray, dict[str, float]]:
+    """The textbook Open3D chain; returns the target's points ``(K, 3)`` and stage timings."""
+    times: dict[str, float] = {}
+    start = tick = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal tick
+        now = time.perf_counter()
+        times[name] = (now - tick) * 1e3
+        tick = now
+
+    fused = o3d.geometry.PointCloud()
+    for frame, cloud in scene.clouds.items():
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud.astype(np.float64)))
+        pcd.transform(scene.calibration.transform(frame))
+        fused += pcd
+    fused = fused.remove_non_finite_points()
+    lap("to_open3d_fuse")
+    box = o3d.geometry.AxisAlignedBoundingBox(
+        np.asarray(cfg.workspace_min, dtype=np.float64), np.asarray(cfg.workspace_max)
+    )
+    fused = fused.crop(box)
+    lap("crop")
+    down = fused.voxel_down_sample(cfg.voxel_size)
+    lap("voxel")
+    down, _ = down.remove_statistical_outlier(nb_neighbors=20, std_ratio=2.0)
+    lap("outliers")
+    plane, _ = down.segment_plane(
+        distance_threshold=cfg.plane_distance_threshold, ransac_n=3, num_iterations=1000
+    )
+    a, b, c, d = plane
+    if c < 0:
+        a, b, c, d = -a, -b, -c, -d
+    pts = np.asarray(down.points)
+    above = pts[pts @ np.array([a, b, c]) + d > cfg.table_clearance]
+    lap("plane")
+    rest = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(above))
+    labels = np.asarray(rest.cluster_dbscan(eps=cfg.cluster_eps, min_points=10))
+    lap("dbscan")
+    centre = np.asarray(cfg.workspace_centre)[:2]
+    best, best_dist = None, np.inf
+    for lab in range(labels.max() + 1 if len(labels) else 0):
+        members = above[labels == lab]
+        if not cfg.cluster_min_points <= len(members) <= cfg.cluster_max_points:
+            continue
+        dist = np.linalg.norm(members[:, :2].mean(axis=0) - centre)
+        if dist < best_dist:
+            best, best_dist = members, dist
+    lap("select")
+    times["total"] = (time.perf_counter() - start) * 1e3
+    return (best if best is not None else np.zeros((0, 3))), times
+
+
+def overlap(a: np.ndarray, b: np.ndarray, radius: float) -> tuple[float, float, float]:
+    """Fraction of ``a`` within ``radius`` of ``b``, of ``b`` within it of ``a``, implied IoU."""
+    if len(a) == 0 or len(b) == 0:
+        return 0.0, 0.0, 0.0
+    pa = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(a, np.float64)))
+    pb = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(b, np.float64)))
+    a_in_b = float((np.asarray(pa.compute_point_cloud_distance(pb)) <= radius).mean())
+    b_in_a = float((np.asarray(pb.compute_point_cloud_distance(pa)) <= radius).mean())
+    inter = (a_in_b * len(a) + b_in_a * len(b)) / 2
+    return a_in_b, b_in_a, inter / (len(a) + len(b) - inter)
+
+
+def against_truth(points: np.ndarray, scene, cfg: PerceptionConfig) -> tuple[float, float]:
+    """Precision (object points near a true target point) and recall (true target points
+    above the table clearance near an object point), within one voxel."""
+    truth = scene.object_points_base(scene.target_id)
+    truth = truth[truth[:, 2] > cfg.table_clearance + cfg.voxel_size]
+    precision, recall, _ = overlap(points, truth, cfg.voxel_size)
+    return precision, recall
+
+
+def stats(values: list[float]) -> tuple[float, float]:
+    return float(np.median(values)), float(np.percentile(values, 95))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+
+    scene = render_scene(seed=args.seed)
+    cfg = PerceptionConfig()
+    pipeline = PerceptionPipeline(cfg, scene.calibration)
+    n_points = sum(len(c) for c in scene.clouds.values())
+
+    ours_t: dict[str, list[float]] = {}
+    naive_t: dict[str, list[float]] = {}
+    result = pipeline.process(scene.clouds)  # warm-up (allocations, caches)
+    naive_points, _ = naive_open3d(scene, cfg)
+    for _ in range(args.repeats):
+        result = pipeline.process(scene.clouds)
+        for k, v in result.timings.items():
+            ours_t.setdefault(k, []).append(v)
+        naive_points, t = naive_open3d(scene, cfg)
+        for k, v in t.items():
+            naive_t.setdefault(k, []).append(v)
+    if not result.success:
+        raise SystemExit(f"perception failed on the benchmark scene: {result.message}")
+
+    print(
+        f"scene: {len(scene.clouds)} clouds, {n_points} points ({scene.width} x {scene.height} "
+        f"each), {args.repeats} repeats, interleaved"
+    )
+    print(f"{'chain':8s} {'stage':16s} {'median ms':>10s} {'p95 ms':>10s}")
+    for name, table in (("ours", ours_t), ("naive", naive_t)):
+        for stage, values in table.items():
+            med, p95 = stats(values)
+            print(f"{name:8s} {stage:16s} {med:10.2f} {p95:10.2f}")
+    ours_med, ours_p95 = stats(ours_t["total"])
+    naive_med, naive_p95 = stats(naive_t["total"])
+    speedup = naive_med / ours_med
+
+    obj = result.object_points
+    a_in_b, b_in_a, iou = overlap(obj, naive_points, cfg.voxel_size)
+    p_ours, r_ours = against_truth(obj, scene, cfg)
+    p_naive, r_naive = against_truth(naive_points, scene, cfg)
+    print(
+        f"object points: ours {len(obj)}, naive {len(naive_points)}; ours within a voxel of "
+        f"naive {a_in_b:.3f}, naive within a voxel of ours {b_in_a:.3f}, IoU {iou:.3f}"
+    )
+    print(
+        f"vs ground truth (precision / recall): ours {p_ours:.3f} / {r_ours:.3f}, naive "
+        f"{p_naive:.3f} / {r_naive:.3f}"
+    )
+    print(f"speedup (median): {speedup:.2f}x")
+    print(
+        json.dumps(
+            {
+                "perception_ms": round(ours_med, 2),
+                "perception_p95_ms": round(ours_p95, 2),
+                "naive_open3d_ms": round(naive_med, 2),
+                "naive_open3d_p95_ms": round(naive_p95, 2),
+                "speedup": round(speedup, 2),
+                "object_iou_vs_naive": round(iou, 3),
+                "precision": round(p_ours, 3),
+                "recall": round(r_ours, 3),
+                "naive_precision": round(p_naive, 3),
+                "naive_recall": round(r_naive, 3),
+                "points": n_points,
+                "service_ms": None,
+            }
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Procedural shapes, affordance labels, data set generation and readers (no ROS)."""

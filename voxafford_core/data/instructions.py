@@ -1,0 +1,146 @@
+"""Instruction and answer templates for affordance queries (3D-ADLLM style).
+
+An instruction names the object and the affordance, phrased with one of several dozen
+templates; some templates also name the part (``"grasp the mug by its handle"``). The
+affordance is phrased with the closed-set vocabulary for training or with OpenAD's open-set
+names for evaluation (``vocabulary="open"``), so an open-set query never uses a training word.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from voxafford_core.data.affordances import AFFORDANCES, CATEGORY_AFFORDANCES, OPENAD_OPEN_NAMES
+
+__all__ = [
+    "ANSWER_TOKEN",
+    "TEMPLATES",
+    "TEMPLATES_WITH_PART",
+    "affordance_phrase",
+    "make_answer",
+    "make_instruction",
+    "object_phrase",
+]
+
+ANSWER_TOKEN = "[SEG]"
+"""The placeholder the answer ends with; the model replaces it with its mask tokens."""
+
+# Verb phrases that fit "can be used to {affordance}" and "where would you {affordance} it".
+_CLOSED_PHRASES: dict[str, str] = {
+    "grasp": "grasp", "contain": "contain things", "lift": "lift", "openable": "open",
+    "layable": "lie on", "sittable": "sit on", "support": "support things",
+    "wrap_grasp": "wrap your hand around", "pourable": "pour from", "move": "move",
+    "displaY": "display", "pushable": "push", "pull": "pull", "listen": "listen",
+    "wear": "wear", "press": "press", "cut": "cut", "stab": "stab",
+}  # fmt: skip
+_OPEN_PHRASES: dict[str, str] = dict(zip(AFFORDANCES, OPENAD_OPEN_NAMES[:-1]))
+
+_OBJECT_PHRASES = {"fruit": "fruit", "earphone": "headphones", "trashcan": "trash can",
+                   "display": "monitor"}  # fmt: skip
+
+TEMPLATES: tuple[str, ...] = (
+    "where would you {affordance} this {object}?",
+    "which part of the {object} can be used to {affordance}?",
+    "show me where to {affordance} the {object}.",
+    "point out the region of the {object} used to {affordance}.",
+    "segment the part of the {object} that lets you {affordance}.",
+    "find the area of the {object} for the action '{affordance}'.",
+    "highlight where a person would {affordance} the {object}.",
+    "i want to {affordance}. which region of the {object} should i use?",
+    "what part of this {object} affords the action {affordance}?",
+    "locate the {affordance} region on the {object}.",
+    "if you had to {affordance}, where on the {object} would you act?",
+    "mark the points of the {object} suited to {affordance}.",
+    "on this {object}, where is the affordance '{affordance}'?",
+    "which region of the {object} supports the action '{affordance}'?",
+    "help me {affordance} with the {object}: where should i interact?",
+    "identify the {object} region that can be used to {affordance}.",
+    "give me the mask of the {object} for '{affordance}'.",
+    "please segment where to {affordance} on the {object}.",
+    "where should a robot interact with the {object} to {affordance}?",
+    "the task is to {affordance}. which part of the {object} matters?",
+    "detect the region of the {object} associated with '{affordance}'.",
+    "to {affordance}, which area of the {object} would you use?",
+    "can you find where the {object} can be used to {affordance}?",
+    "predict the {affordance} affordance on the {object}.",
+    "what region of the {object} is for the action {affordance}?",
+    "where on the {object} does '{affordance}' apply?",
+    "select the points of the {object} that afford '{affordance}'.",
+    "tell me which part of the {object} is used to {affordance}.",
+    "for the action '{affordance}', segment the relevant part of the {object}.",
+    "where can i {affordance} using this {object}?",
+    "show the affordance region of the {object} for {affordance}.",
+    "which points on the {object} would you use to {affordance}?",
+)
+
+TEMPLATES_WITH_PART: tuple[str, ...] = (
+    "{affordance} the {object} by its {part}.",
+    "use the {part} of the {object} to {affordance}.",
+    "the {object}'s {part} is where you {affordance}; segment it.",
+    "find the {part} of the {object}, which you use to {affordance}.",
+    "segment the {object}'s {part} for the action '{affordance}'.",
+    "where is the {part} of the {object} that lets you {affordance}?",
+    "highlight the {part} of the {object} used to {affordance}.",
+    "i need to {affordance}: show me the {part} of the {object}.",
+)
+
+
+# Part templates read well only with a verb acting on the object ("grasp the mug by its handle").
+_PART_TEMPLATE_AFFORDANCES = frozenset(
+    {"grasp", "lift", "openable", "move", "pushable", "pull", "press", "wear"}
+)
+
+
+def object_phrase(category: str) -> str:
+    """How an instruction names a category (``"trashcan"`` -> ``"trash can"``)."""
+    return _OBJECT_PHRASES.get(category, category)
+
+
+def affordance_phrase(affordance: str, vocabulary: str = "closed") -> str:
+    """The verb phrase for ``affordance`` in the ``"closed"`` or ``"open"`` vocabulary."""
+    table = {"closed": _CLOSED_PHRASES, "open": _OPEN_PHRASES}.get(vocabulary)
+    if table is None:
+        raise ValueError(f"vocabulary must be 'closed' or 'open', got {vocabulary!r}")
+    if affordance not in table:
+        raise ValueError(f"unknown affordance {affordance!r}; known: {list(AFFORDANCES)}")
+    return table[affordance]
+
+
+def _part_phrase(category: str, affordance: str) -> str | None:
+    parts = CATEGORY_AFFORDANCES.get(category, {}).get(affordance)
+    if not parts:
+        return None
+    names = [p.replace("_", " ") for p in parts]
+    return names[0] if len(names) == 1 else " and ".join(names)
+
+
+def make_instruction(
+    category: str,
+    affordance: str,
+    rng: np.random.Generator,
+    *,
+    vocabulary: str = "closed",
+    allow_part: bool = True,
+) -> str:
+    """A random instruction asking for ``affordance`` on a ``category`` object.
+
+    With ``allow_part`` a quarter of the instructions also name the part; open-set
+    instructions never do (the part name would give the answer away).
+    """
+    phrase = affordance_phrase(affordance, vocabulary)
+    part = None
+    if allow_part and vocabulary == "closed" and affordance in _PART_TEMPLATE_AFFORDANCES:
+        part = _part_phrase(category, affordance)
+    if part is not None and rng.random() < 0.25:
+        template = TEMPLATES_WITH_PART[int(rng.integers(len(TEMPLATES_WITH_PART)))]
+    else:
+        template = TEMPLATES[int(rng.integers(len(TEMPLATES)))]
+    text = template.format(affordance=phrase, object=object_phrase(category), part=part)
+    return text[0].upper() + text[1:]
+
+
+def make_answer(category: str, affordance: str) -> str:
+    """The target answer text, ending in :data:`ANSWER_TOKEN`."""
+    part = _part_phrase(category, affordance)
+    where = f"the {part} of the {object_phrase(category)}" if part else "this region"
+    return f"Sure, it is {where} {ANSWER_TOKEN}."
