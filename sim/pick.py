@@ -1,0 +1,96 @@
+"""Executing a planned grasp on any :class:`~sim.arm.ArmInterface`, with fault handling.
+
+The sequence is open → approach → close → lift → check. Every failure stops the arm where it
+is (holding position) and says what went wrong; the gripper stays closed on a held object.
+The slip check uses only the gripper width, so it works on a real arm as well.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sim.arm import ArmInterface
+from voxafford_core.config import check_positive, check_range, param
+from voxafford_core.grasping.planner import GraspPlan
+from voxafford_core.grasping.trajectory import TrajectoryLimitError
+
+
+@dataclass
+class PickConfig:
+    """Gripper force and the slip thresholds of a pick."""
+
+    grasp_force: float = param(60.0, description="Gripper force while grasping (N)")
+    min_grasp_width: float = param(
+        0.002, description="A closed width below this means nothing is between the fingers (m)"
+    )
+    max_width_loss: float = param(
+        0.006, description="Width lost during the lift beyond which the object slipped (m)"
+    )
+
+    def __post_init__(self) -> None:
+        check_range("PickConfig", "grasp_force", self.grasp_force, 1.0, 140.0)
+        check_positive("PickConfig", "min_grasp_width", self.min_grasp_width)
+        check_positive("PickConfig", "max_width_loss", self.max_width_loss)
+
+
+@dataclass
+class PickOutcome:
+    """What happened: ``stage`` is where it stopped (``done`` on success)."""
+
+    success: bool
+    stage: str
+    message: str
+    grasp_width: float = 0.0
+    final_width: float = 0.0
+
+
+def execute_pick(
+    arm: ArmInterface, plan: GraspPlan, config: PickConfig | None = None
+) -> PickOutcome:
+    """Run ``plan`` on ``arm``. Never raises for a fault; the arm is left holding still."""
+    cfg = config or PickConfig()
+    if not plan.success or plan.approach is None or plan.lift is None:
+        arm.stop()
+        return PickOutcome(False, plan.stage or "plan", f"nothing sent: {plan.message}")
+    arm.open_gripper()
+    try:
+        result = arm.execute(plan.approach)
+    except TrajectoryLimitError as exc:
+        arm.stop()
+        return PickOutcome(False, "approach", str(exc))
+    if not result.success:
+        arm.stop()
+        return PickOutcome(False, "approach", result.message)
+    width = arm.close_gripper(0.0, cfg.grasp_force)
+    if width < cfg.min_grasp_width:
+        arm.stop()
+        return PickOutcome(
+            False,
+            "grasp",
+            f"grasp missed: the fingers closed to {width * 1000:.1f} mm",
+            width,
+            width,
+        )
+    try:
+        result = arm.execute(plan.lift)
+    except TrajectoryLimitError as exc:
+        arm.stop()
+        return PickOutcome(False, "lift", str(exc), width, arm.gripper_width())
+    final = arm.gripper_width()
+    if not result.success:
+        arm.stop()
+        return PickOutcome(False, "lift", result.message, width, final)
+    if final < cfg.min_grasp_width or width - final > cfg.max_width_loss:
+        arm.stop()
+        return PickOutcome(
+            False,
+            "slip",
+            f"object slipped: the gripper width fell from {width * 1000:.1f} to "
+            f"{final * 1000:.1f} mm "
+            "during the lift; the arm holds its position",
+            width,
+            final,
+        )
+    return PickOutcome(
+        True, "done", f"picked and lifted; gripper width {final * 1000:.1f} mm", width, final
+    )

@@ -1,0 +1,294 @@
+"""Grasp planning: candidates on the affordance region → IK → checked Ruckig trajectories.
+
+:meth:`GraspPlanner.plan` never raises for an ordinary failure (no grasp, IK unreachable,
+limits exceeded); it returns a :class:`GraspPlan` with ``success = False`` and a message
+that says which stage failed and why. Every trajectory in a successful plan has passed
+:func:`check_limits`.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from voxafford_core.config import check_positive, check_range, param
+from voxafford_core.grasping.candidates import (
+    CandidateConfig,
+    GraspCandidate,
+    generate_candidates,
+)
+from voxafford_core.grasping.ik import IKConfig, PandaKinematics
+from voxafford_core.grasping.trajectory import (
+    JointTrajectoryData,
+    TrajectoryConfig,
+    TrajectoryGenerationError,
+    check_limits,
+    plan_segment,
+)
+
+# Rotation by pi about the TCP z axis: the same grasp with the fingers swapped.
+_FLIP = np.diag([-1.0, -1.0, 1.0, 1.0])
+
+
+@dataclass
+class GraspPlannerConfig:
+    """Grasp planner: candidate search, IK, trajectory generation and the grasp motion."""
+
+    candidates: CandidateConfig = param(
+        description="Grasp candidate search", factory=CandidateConfig
+    )
+    ik: IKConfig = param(description="Inverse kinematics", factory=IKConfig)
+    trajectory: TrajectoryConfig = param(
+        description="Transfer motions (to the pre-grasp)", factory=TrajectoryConfig
+    )
+    approach_velocity_scale: float = param(
+        0.15, description="Velocity scale of the final approach and the lift (fraction of limits)"
+    )
+    pregrasp_distance: float = param(
+        0.10, description="Pre-grasp offset back along the approach (m)"
+    )
+    lift_height: float = param(0.15, description="Lift distance straight up in the base frame (m)")
+    max_ik_candidates: int = param(20, description="Candidates tried with IK, best first")
+    max_joint_jump_rad: float = param(
+        1.0, description="Largest joint change allowed between pre-grasp, grasp and lift (rad)"
+    )
+    path_subdivisions: int = param(
+        4, description="Pieces a straight approach/lift is split into when one joint line strays"
+    )
+    max_path_deviation: float = param(
+        0.012, description="Largest TCP deviation from the straight approach/lift line (m)"
+    )
+
+    def __post_init__(self) -> None:
+        check_range(
+            "GraspPlannerConfig", "approach_velocity_scale", self.approach_velocity_scale, 1e-3, 1.0
+        )
+        check_positive("GraspPlannerConfig", "pregrasp_distance", self.pregrasp_distance)
+        check_positive("GraspPlannerConfig", "lift_height", self.lift_height)
+        check_range("GraspPlannerConfig", "max_ik_candidates", self.max_ik_candidates, 1, 1000)
+        check_positive("GraspPlannerConfig", "max_joint_jump_rad", self.max_joint_jump_rad)
+        check_positive("GraspPlannerConfig", "max_path_deviation", self.max_path_deviation)
+        check_range("GraspPlannerConfig", "path_subdivisions", self.path_subdivisions, 1, 50)
+        if self.pregrasp_distance > self.candidates.approach_distance + 1e-9:
+            raise ValueError(
+                "GraspPlannerConfig.pregrasp_distance must not exceed candidates.approach_distance "
+                f"({self.candidates.approach_distance}), the approach the collision check sweeps"
+            )
+
+
+@dataclass
+class GraspPlan:
+    """Outcome of :meth:`GraspPlanner.plan`.
+
+    On success: ``grasp_pose (4, 4)`` TCP pose in the base frame, ``width`` the expected
+    object width between the fingers (m), ``approach`` (current → pre-grasp → grasp) and
+    ``lift`` (grasp → lift) trajectories, both checked; ``q_pregrasp``, ``q_grasp``, ``q_lift``
+    ``(7,)``. ``timings`` in seconds per stage.
+    """
+
+    success: bool
+    message: str
+    stage: str = ""
+    grasp_pose: np.ndarray | None = None
+    width: float = 0.0
+    approach: JointTrajectoryData | None = None
+    lift: JointTrajectoryData | None = None
+    q_pregrasp: np.ndarray | None = None
+    q_grasp: np.ndarray | None = None
+    q_lift: np.ndarray | None = None
+    candidate: GraspCandidate | None = None
+    num_candidates: int = 0
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+class GraspPlanner:
+    """Plans a grasp of the masked region of an object cloud, from the arm's current state."""
+
+    def __init__(self, config: GraspPlannerConfig | None = None) -> None:
+        self.config = config or GraspPlannerConfig()
+        self.kinematics = PandaKinematics(self.config.ik)
+        slow = self.config.trajectory
+        self._slow = TrajectoryConfig(
+            limits=slow.limits,
+            velocity_scale=min(slow.velocity_scale, self.config.approach_velocity_scale),
+            acceleration_scale=slow.acceleration_scale,
+            jerk_scale=slow.jerk_scale,
+            sample_rate_hz=slow.sample_rate_hz,
+            max_sample_gap_s=slow.max_sample_gap_s,
+            start_tolerance_rad=slow.start_tolerance_rad,
+        )
+
+    def plan(self, points: np.ndarray, mask: np.ndarray, current_q: np.ndarray) -> GraspPlan:
+        """Plan a grasp.
+
+        Args:
+            points: ``(N, 3)`` object cloud in the base frame ``panda_link0``.
+            mask: ``(N,)`` bool affordance mask (the region to grasp).
+            current_q: ``(7,)`` current arm joint positions (rad).
+        """
+        cfg = self.config
+        timings: dict[str, float] = {}
+        current_q = np.asarray(current_q, dtype=float).reshape(-1)
+        if current_q.shape != (7,):
+            raise ValueError(f"current_q must have 7 joint positions, got {current_q.shape[0]}")
+        points = np.asarray(points, dtype=float)
+        mask = np.asarray(mask, dtype=bool).reshape(-1)
+        if points.ndim != 2 or points.shape[1] != 3 or points.shape[0] != mask.shape[0]:
+            raise ValueError(
+                "points must be (N, 3) with a mask of N entries; "
+                f"got {points.shape} and {mask.shape}"
+            )
+        if int(mask.sum()) == 0:
+            return GraspPlan(
+                False, "no grasp found: the affordance mask is empty", stage="candidates"
+            )
+        t0 = time.perf_counter()
+        cands, stats = generate_candidates(points, mask, cfg.candidates)
+        timings["candidates"] = time.perf_counter() - t0
+        if not cands:
+            return GraspPlan(
+                False,
+                f"no grasp found on the {int(mask.sum())} masked points: {stats.summary()}",
+                stage="candidates",
+                timings=timings,
+            )
+        t0 = time.perf_counter()
+        last_reason = ""
+        ik_failures = limit_failures = 0
+        for cand in cands[: cfg.max_ik_candidates]:
+            attempt = self._plan_candidate(cand, current_q)
+            if isinstance(attempt, GraspPlan):
+                timings["ik_and_trajectory"] = time.perf_counter() - t0
+                attempt.timings = timings
+                attempt.num_candidates = len(cands)
+                return attempt
+            kind, last_reason = attempt
+            if kind == "limits":
+                limit_failures += 1
+            else:
+                ik_failures += 1
+        timings["ik_and_trajectory"] = time.perf_counter() - t0
+        tried = min(len(cands), cfg.max_ik_candidates)
+        if limit_failures and not ik_failures:
+            stage, what = "trajectory", "every trajectory was over the joint limits"
+        else:
+            stage, what = "ik", "IK unreachable"
+        return GraspPlan(
+            False,
+            f"{what} for all {tried} grasp candidates (last: {last_reason})",
+            stage=stage,
+            num_candidates=len(cands),
+            timings=timings,
+        )
+
+    def _plan_candidate(
+        self, cand: GraspCandidate, current_q: np.ndarray
+    ) -> GraspPlan | tuple[str, str]:
+        cfg = self.config
+        kin = self.kinematics
+        best: tuple[float, np.ndarray, list[np.ndarray], list[np.ndarray]] | None = None
+        reason = ""
+        for flip in (np.eye(4), _FLIP):
+            grasp = cand.pose @ flip
+            pre = grasp.copy()
+            pre[:3, 3] -= cfg.pregrasp_distance * grasp[:3, 2]
+            lift = grasp.copy()
+            lift[2, 3] += cfg.lift_height
+            r_pre = kin.solve(pre, seeds=[current_q])
+            if not r_pre.success:
+                reason = f"pre-grasp: {r_pre.message}"
+                continue
+            down = self._cartesian_path(r_pre.q, pre, grasp)
+            if isinstance(down, str):
+                reason = f"approach: {down}"
+                continue
+            up = self._cartesian_path(down[-1], grasp, lift)
+            if isinstance(up, str):
+                reason = f"lift: {up}"
+                continue
+            travel = float(np.abs(r_pre.q - current_q).sum())
+            if best is None or travel < best[0]:
+                best = (travel, grasp, down, up)
+        if best is None:
+            return "ik", reason
+        _, grasp, down, up = best
+        q_pre, q_grasp, q_lift = down[0], down[-1], up[-1]
+        try:
+            approach = JointTrajectoryData.concatenate(
+                [plan_segment(current_q, q_pre, cfg.trajectory)]
+                + [plan_segment(a, b, self._slow) for a, b in itertools.pairwise(down)]
+            )
+            lift_traj = JointTrajectoryData.concatenate(
+                [plan_segment(a, b, self._slow) for a, b in itertools.pairwise(up)]
+            )
+        except TrajectoryGenerationError as exc:
+            return "limits", str(exc)
+        for name, traj in (("approach", approach), ("lift", lift_traj)):
+            check = check_limits(traj, cfg.trajectory.limits, cfg.trajectory.max_sample_gap_s)
+            if not check.ok:
+                return "limits", f"{name} trajectory: {check.message}"
+        return GraspPlan(
+            True,
+            f"grasp planned: width {cand.width * 1000:.1f} mm, quality {cand.quality:.2f}, "
+            f"approach {np.round(grasp[:3, 2], 2).tolist()}",
+            stage="done",
+            grasp_pose=grasp,
+            width=cand.width,
+            approach=approach,
+            lift=lift_traj,
+            q_pregrasp=q_pre,
+            q_grasp=q_grasp,
+            q_lift=q_lift,
+            candidate=cand,
+        )
+
+    def _cartesian_path(
+        self, q_start: np.ndarray, t_start: np.ndarray, t_end: np.ndarray
+    ) -> list[np.ndarray] | str:
+        """Joint waypoints ``[q_start, ..., q_end]`` moving the TCP straight ``t_start → t_end``.
+
+        One joint-space segment when it stays near the line, else the line split into
+        ``config.path_subdivisions`` pieces, each solved by IK from the previous one. Returns
+        the reason as a string when neither works.
+        """
+        kin = self.kinematics
+        cfg = self.config
+        reason = ""
+        for pieces in (1, cfg.path_subdivisions):
+            qs = [q_start]
+            ok = True
+            for k in range(1, pieces + 1):
+                target = t_end.copy()
+                target[:3, 3] = t_start[:3, 3] + (t_end[:3, 3] - t_start[:3, 3]) * k / pieces
+                res = kin.solve(target, seeds=[qs[-1]])
+                if not res.success:
+                    return res.message
+                if np.abs(res.q - qs[-1]).max() > cfg.max_joint_jump_rad:
+                    reason = "IK jumped to another arm configuration"
+                    ok = False
+                    break
+                start = t_end.copy()
+                start[:3, 3] = t_start[:3, 3] + (t_end[:3, 3] - t_start[:3, 3]) * (k - 1) / pieces
+                if not self._straight(qs[-1], res.q, start, target):
+                    reason = "the joint-space path strays from the straight line"
+                    ok = False
+                    break
+                qs.append(res.q)
+            if ok:
+                return qs
+        return reason
+
+    def _straight(self, qa: np.ndarray, qb: np.ndarray, ta: np.ndarray, tb: np.ndarray) -> bool:
+        """Whether the joint-space line ``qa → qb`` keeps the TCP near the segment ``ta → tb``."""
+        a, b = ta[:3, 3], tb[:3, 3]
+        ab = b - a
+        length2 = max(float(ab @ ab), 1e-12)
+        for s in np.linspace(0.0, 1.0, 9)[1:-1]:
+            p = self.kinematics.fk(qa + s * (qb - qa))[:3, 3]
+            u = np.clip((p - a) @ ab / length2, 0.0, 1.0)
+            if np.linalg.norm(p - (a + u * ab)) > self.config.max_path_deviation:
+                return False
+        return True
