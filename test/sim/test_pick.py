@@ -5,7 +5,7 @@ import pybullet as p
 import pytest
 
 from sim.arm import PyBulletArm
-from sim.pick import PickConfig, execute_pick
+from voxafford_core.grasping.pick import PickConfig, execute_pick
 from voxafford_core.grasping.planner import GraspPlan, GraspPlanner
 from voxafford_core.grasping.trajectory import JointTrajectoryData
 

@@ -1,4 +1,4 @@
-"""Executing a planned grasp on any :class:`~sim.arm.ArmInterface`, with fault handling.
+"""Executing a planned grasp on any arm (:class:`~voxafford_core.grasping.arm.ArmInterface`).
 
 The sequence is open → approach → close → lift → check. Every failure stops the arm where it
 is (holding position) and says what went wrong; the gripper stays closed on a held object.
@@ -9,8 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from sim.arm import ArmInterface
 from voxafford_core.config import check_positive, check_range, param
+from voxafford_core.grasping.arm import ArmInterface
 from voxafford_core.grasping.planner import GraspPlan
 from voxafford_core.grasping.trajectory import TrajectoryLimitError
 
