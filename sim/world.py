@@ -12,6 +12,7 @@ import shutil
 import tempfile
 import time
 import weakref
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -114,6 +115,7 @@ class SimWorld:
         self.cameras = CameraRig(c, cfg.cameras, self.t_world_base, self.renderer, cfg.seed)
         self.object: ObjectBody | None = None
         self.sim_time = 0.0
+        self._step_hooks: list[Callable[[float], None]] = []
         self.reset_robot()
 
     # --- lifecycle -----------------------------------------------------------------------
@@ -152,16 +154,26 @@ class SimWorld:
     # --- stepping ------------------------------------------------------------------------
 
     def step(self, n: int = 1) -> None:
-        """Advance ``n`` physics steps (in real time when ``config.real_time``)."""
+        """Advance ``n`` physics steps (in real time when ``config.real_time``).
+
+        After each step the hooks of :meth:`add_step_hook` run with the simulated time, so a
+        caller can publish state while a blocking motion (a trajectory, the gripper) runs.
+        """
         dt = self.config.time_step
         for _ in range(n):
             t0 = time.perf_counter()
             p.stepSimulation(physicsClientId=self.client)
             self.sim_time += dt
+            for hook in self._step_hooks:
+                hook(self.sim_time)
             if self.config.real_time:
                 rest = dt - (time.perf_counter() - t0)
                 if rest > 0:
                     time.sleep(rest)
+
+    def add_step_hook(self, hook: Callable[[float], None]) -> None:
+        """Call ``hook(sim_time_s)`` after every physics step."""
+        self._step_hooks.append(hook)
 
     # --- scene ---------------------------------------------------------------------------
 

@@ -11,6 +11,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/StageTiming.msg"
   "srv/DetectAffordance.srv"
   "srv/Pick.srv"
+  "srv/ResetScene.srv"
   DEPENDENCIES sensor_msgs geometry_msgs builtin_interfaces
 )
 

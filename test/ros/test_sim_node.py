@@ -1,0 +1,150 @@
+"""sim_node in process: real PyBullet behind real topics, services and a private context."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import CameraInfo, JointState, PointCloud2
+from std_msgs.msg import Float64, String
+from trajectory_msgs.msg import JointTrajectory
+
+from msg_adapters.joints import arrays_to_joint_trajectory, joint_state_to_arrays
+from msg_adapters.point_cloud2 import cloud_to_xyz
+from voxafford_core.grasping.trajectory import TrajectoryConfig, plan_segment
+from voxafford_core.perception.calibration import load_calibration
+from voxafford_interfaces.srv import ResetScene
+from voxafford_ros.sim_node import SimNode
+
+ARM = tuple(f"panda_joint{i}" for i in range(1, 8))
+
+
+def wait(predicate, timeout=30.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return predicate()
+
+
+@pytest.fixture
+def sim(ros_context, tmp_path):
+    import rclpy
+
+    node = SimNode(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter("camera_scale", value=0.25),
+            Parameter("real_time_factor", value=0.0),
+            Parameter("calibration_file", value=str(tmp_path / "cameras.yaml")),
+            Parameter("world.renderer", value="tiny"),
+            Parameter("world.mesh_source", value="builtin"),
+        ],
+    )
+    probe = rclpy.create_node("sim_probe", context=ros_context)
+    got: dict[str, list] = {"clouds": [], "info": [], "joints": [], "truth": [], "results": []}
+    probe.create_subscription(
+        PointCloud2, "/camera_1/points", got["clouds"].append, qos_profile_sensor_data
+    )
+    probe.create_subscription(
+        CameraInfo, "/camera_1/camera_info", got["info"].append, qos_profile_sensor_data
+    )
+    probe.create_subscription(JointState, "/joint_states", got["joints"].append, 10)
+    probe.create_subscription(
+        String, "/sim_node/ground_truth", lambda m: got["truth"].append(json.loads(m.data)), 10
+    )
+    probe.create_subscription(
+        String,
+        "/sim_node/trajectory_result",
+        lambda m: got["results"].append(json.loads(m.data)),
+        10,
+    )
+    executor = MultiThreadedExecutor(num_threads=3, context=ros_context)
+    executor.add_node(node)
+    executor.add_node(probe)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    yield node, probe, got
+    executor.shutdown(timeout_sec=5)
+    node.close()
+    node.destroy_node()
+    probe.destroy_node()
+
+
+def q_now(got) -> np.ndarray:
+    return joint_state_to_arrays(got["joints"][-1], ARM).positions
+
+
+def test_cameras_calibration_and_state(sim, tmp_path) -> None:
+    _, _, got = sim
+    assert wait(lambda: got["clouds"] and got["info"] and got["joints"] and got["truth"])
+    cloud = got["clouds"][-1]
+    assert (cloud.height, cloud.width) == (144, 160)
+    assert cloud.header.frame_id == "camera_1_optical_frame"
+    assert got["info"][-1].k[0] == pytest.approx(504.0 / 4)
+    calibration = load_calibration(tmp_path / "cameras.yaml")
+    t = calibration.transform("camera_1_optical_frame")
+    xyz = cloud_to_xyz(cloud, remove_nonfinite=True)
+    base = xyz @ t[:3, :3].T + t[:3, 3]
+    # Most of what the camera sees is the table top, z = 0 in the base frame.
+    assert abs(np.median(base[:, 2])) < 0.01
+    joints = got["joints"][-1]
+    assert list(joints.name)[:7] == list(ARM) and len(joints.name) == 9
+    truth = got["truth"][-1]
+    assert truth["object"] == "mug" and not truth["held"] and not truth["lifted"]
+
+
+def test_reset_scene(sim) -> None:
+    _, probe, got = sim
+    client = probe.create_client(ResetScene, "/sim_node/reset_scene")
+    assert client.wait_for_service(timeout_sec=10)
+    future = client.call_async(
+        ResetScene.Request(object="pan", use_pose=True, x=0.5, y=0.05, yaw=3.0)
+    )
+    assert wait(future.done)
+    assert future.result().success, future.result().message
+    assert abs(future.result().object_pose.position.x - 0.5) < 0.05
+    assert wait(lambda: got["truth"] and got["truth"][-1]["object"] == "pan")
+    future = client.call_async(ResetScene.Request(object="spaceship"))
+    assert wait(future.done)
+    assert not future.result().success and "unknown object" in future.result().message
+
+
+def test_trajectory_and_gripper(sim) -> None:
+    _, probe, got = sim
+    traj_pub = probe.create_publisher(
+        JointTrajectory, "/joint_trajectory_controller/joint_trajectory", 10
+    )
+    grip_pub = probe.create_publisher(Float64, "/gripper/command", 10)
+    assert wait(lambda: got["joints"] and traj_pub.get_subscription_count() > 0)
+    start = q_now(got)
+    goal = start + np.array([0.2, -0.1, 0.0, 0.1, 0.0, 0.1, 0.2])
+    traj = plan_segment(start, goal, TrajectoryConfig())
+    traj_pub.publish(arrays_to_joint_trajectory(ARM, traj.times, traj.positions, traj.velocities))
+    assert wait(lambda: got["results"], 60)
+    assert got["results"][-1]["success"], got["results"][-1]
+    assert wait(lambda: np.abs(q_now(got) - goal).max() < 0.01, 10)
+
+    # Over the velocity limit: refused before any motion.
+    here = q_now(got)
+    jump = here.copy()
+    jump[0] += 1.0
+    times = np.array([0.0, 0.05])
+    traj_pub.publish(
+        arrays_to_joint_trajectory(ARM, times, np.stack([here, jump]), np.zeros((2, 7)))
+    )
+    assert wait(lambda: len(got["results"]) >= 2, 30)
+    assert not got["results"][-1]["success"]
+    assert "nothing was sent" in got["results"][-1]["message"]
+    time.sleep(0.3)
+    assert np.abs(q_now(got) - here).max() < 0.01
+
+    grip_pub.publish(Float64(data=0.02))
+    assert wait(lambda: abs(got["truth"][-1]["gripper_width"] - 0.02) < 0.002, 30)

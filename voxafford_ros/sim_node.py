@@ -1,0 +1,353 @@
+"""sim_node: the PyBullet Franka stand-in, speaking the same topics as the real robot and cameras.
+
+``ros2 run voxafford_ros sim_node --ros-args -p object:=mug -p real_time_factor:=0.0``
+
+Publishes ``/camera_{i}/points`` (organized PointCloud2 in each camera's optical frame, sensor-data
+QoS) with ``/camera_{i}/camera_info``, ``/joint_states``, and ``~/ground_truth`` (JSON: object
+pose, held, lifted) for tests; writes the cameras' calibration file for affordance_node;
+executes ``trajectory_msgs/JointTrajectory`` from ``trajectory_topic`` (as ros2_control's
+joint_trajectory_controller would) after checking it against Franka's limits, reporting on
+``~/trajectory_result``; takes gripper widths (std_msgs/Float64, metres) on ``gripper_topic``
+(reporting on ``~/gripper_result``);
+``~/reset_scene`` (voxafford_interfaces/srv/ResetScene) places a new object.
+
+All PyBullet work happens on one simulation thread; ROS callbacks hand it commands.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import CameraInfo, JointState, PointCloud2
+from std_msgs.msg import Float64, Header, String
+from trajectory_msgs.msg import JointTrajectory
+
+from msg_adapters.camera_info import CameraIntrinsics, intrinsics_to_camera_info
+from msg_adapters.geometry import matrix_to_pose
+from msg_adapters.joints import arrays_to_joint_state, joint_trajectory_to_arrays
+from msg_adapters.point_cloud2 import create_cloud
+from sim.arm import PyBulletArm
+from sim.cameras import write_calibration_yaml
+from sim.objects import CATEGORIES
+from sim.world import SimWorld, SimWorldConfig
+from voxafford_core.config import check_choice, check_positive, check_range, param
+from voxafford_core.grasping.trajectory import JointTrajectoryData, TrajectoryLimitError
+from voxafford_interfaces.srv import ResetScene
+from voxafford_ros.parameters import declare_config
+
+FINGER_NAMES = ("panda_finger_joint1", "panda_finger_joint2")
+
+
+@dataclass
+class SimNodeConfig:
+    object: str = param("mug", description=f"Object placed at start: one of {list(CATEGORIES)}")
+    seed: int = param(0, description="Seed of the first object's shape and pose")
+    camera_rate_hz: float = param(2.0, description="Camera clouds per simulated second")
+    camera_scale: float = param(
+        1.0, description="Camera resolution relative to 640x576 (intrinsics scale with it)"
+    )
+    joint_state_rate_hz: float = param(50.0, description="/joint_states per simulated second")
+    real_time_factor: float = param(
+        1.0, description="Simulated seconds per wall-clock second; 0 runs as fast as it can"
+    )
+    calibration_file: str = param(
+        "",
+        description="Where to write the cameras' calibration YAML; empty: "
+        "$ROS_HOME/voxafford_sim/cameras.yaml",
+    )
+    trajectory_topic: str = param(
+        "/joint_trajectory_controller/joint_trajectory",
+        description="JointTrajectory topic of the arm controller",
+    )
+    gripper_topic: str = param("/gripper/command", description="Gripper width command (m)")
+    gripper_force: float = param(60.0, description="Gripper force when closing (N)")
+    world: SimWorldConfig = param(factory=SimWorldConfig, description="The simulated workcell")
+
+    def __post_init__(self) -> None:
+        check_choice("SimNodeConfig", "object", self.object, CATEGORIES)
+        check_positive("SimNodeConfig", "camera_rate_hz", self.camera_rate_hz)
+        check_range("SimNodeConfig", "camera_scale", self.camera_scale, 0.05, 2.0)
+        check_positive("SimNodeConfig", "joint_state_rate_hz", self.joint_state_rate_hz)
+        check_range("SimNodeConfig", "real_time_factor", self.real_time_factor, 0.0, 100.0)
+        check_range("SimNodeConfig", "gripper_force", self.gripper_force, 1.0, 140.0)
+
+    def calibration_path(self) -> Path:
+        if self.calibration_file:
+            return Path(self.calibration_file)
+        home = Path(os.environ.get("ROS_HOME", Path.home() / ".ros"))
+        return home / "voxafford_sim" / "cameras.yaml"
+
+
+class SimNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__("sim_node", **kwargs)
+        self.config = cfg = declare_config(self, SimNodeConfig)
+        world_cfg = cfg.world
+        if cfg.camera_scale != 1.0:
+            cam = world_cfg.cameras.camera
+            scaled = cam.scaled(
+                round(cam.width * cfg.camera_scale), round(cam.height * cfg.camera_scale)
+            )
+            world_cfg = replace(world_cfg, cameras=replace(world_cfg.cameras, camera=scaled))
+        self.world = SimWorld(world_cfg)
+        self.arm = PyBulletArm(self.world)
+        self.world.reset_scene(cfg.object, seed=cfg.seed)
+        self.calibration_path = cfg.calibration_path()
+        self.calibration_path.parent.mkdir(parents=True, exist_ok=True)
+        write_calibration_yaml(str(self.calibration_path), self.world.cameras)
+
+        rig = self.world.cameras
+        cam = rig.config.camera
+        self._cloud_pubs = [
+            self.create_publisher(PointCloud2, f"/{name}/points", qos_profile_sensor_data)
+            for name in rig.names
+        ]
+        self._info_pubs = [
+            self.create_publisher(CameraInfo, f"/{name}/camera_info", qos_profile_sensor_data)
+            for name in rig.names
+        ]
+        from sim.cameras import intrinsics
+
+        self._intrinsics = CameraIntrinsics(width=cam.width, height=cam.height, K=intrinsics(cam))
+        self._joint_pub = self.create_publisher(JointState, "/joint_states", 10)
+        self._truth_pub = self.create_publisher(String, "~/ground_truth", 10)
+        self._result_pub = self.create_publisher(String, "~/trajectory_result", 10)
+        self._gripper_result_pub = self.create_publisher(String, "~/gripper_result", 10)
+
+        commands = MutuallyExclusiveCallbackGroup()
+        self.create_subscription(
+            JointTrajectory, cfg.trajectory_topic, self._on_trajectory, 10, callback_group=commands
+        )
+        self.create_subscription(
+            Float64, cfg.gripper_topic, self._on_gripper, 10, callback_group=commands
+        )
+        self.create_service(ResetScene, "~/reset_scene", self._on_reset, callback_group=commands)
+
+        self._commands: queue.Queue[tuple[Callable[[], object], queue.Queue]] = queue.Queue()
+        self._next_joint = 0.0
+        self._next_camera = 0.0
+        self._next_truth = 0.0
+        self._wall0 = time.monotonic()
+        self._sim0 = self.world.sim_time
+        self.busy = threading.Event()  # a trajectory or gripper motion is running
+        self.world.add_step_hook(self._after_step)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="simulation", daemon=True)
+        self._thread.start()
+        self.get_logger().info(
+            f"simulating a {cfg.object} ({self.world.renderer} renderer, {cam.width}x{cam.height} "
+            f"cameras); calibration written to {self.calibration_path}"
+        )
+
+    # --- simulation thread ---------------------------------------------------------------------
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                work, reply = self._commands.get_nowait()
+            except queue.Empty:
+                self.world.step()
+                continue
+            self.busy.set()
+            try:
+                reply.put(work())
+            except Exception as exc:  # the simulation thread must survive any command
+                self.get_logger().error(f"simulation command failed: {exc!r}")
+                reply.put(exc)
+            finally:
+                self.busy.clear()
+
+    def _call(self, work: Callable[[], object]) -> object:
+        """Run ``work`` on the simulation thread and return its result (or raise its error)."""
+        reply: queue.Queue = queue.Queue(maxsize=1)
+        self._commands.put((work, reply))
+        result = reply.get()
+        if isinstance(result, Exception):
+            raise result
+        return result
+
+    def _after_step(self, sim_time: float) -> None:
+        cfg = self.config
+        if sim_time >= self._next_joint:
+            self._next_joint = sim_time + 1.0 / cfg.joint_state_rate_hz
+            self._publish_joints()
+            if cfg.real_time_factor > 0:  # pace: sleep while ahead of the wall clock
+                ahead = (sim_time - self._sim0) / cfg.real_time_factor - (
+                    time.monotonic() - self._wall0
+                )
+                if ahead > 0:
+                    time.sleep(min(ahead, 0.1))
+                elif ahead < -0.5:  # fell behind (rendering): don't try to catch up
+                    self._wall0, self._sim0 = time.monotonic(), sim_time
+        if sim_time >= self._next_truth:
+            self._next_truth = sim_time + 0.1
+            self._publish_truth(sim_time)
+        if sim_time >= self._next_camera:
+            self._next_camera = sim_time + 1.0 / cfg.camera_rate_hz
+            if any(p.get_subscription_count() > 0 for p in self._cloud_pubs):
+                self._publish_clouds()
+
+    def _publish_joints(self) -> None:
+        half = self.arm.gripper_width() / 2
+        names = (*self.arm.joint_names, *FINGER_NAMES)
+        q = np.concatenate([self.arm.joint_positions(), [half, half]])
+        v = np.concatenate([self.arm.joint_velocities(), [0.0, 0.0]])
+        msg = arrays_to_joint_state(names, q, v)
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._joint_pub.publish(msg)
+
+    def _publish_clouds(self) -> None:
+        stamp = self.get_clock().now().to_msg()
+        for i, frame in enumerate(self.world.cameras.render_all()):
+            frame_id = f"{frame.name}_optical_frame"
+            h, w = frame.depth.shape
+            cloud = create_cloud(
+                frame.points_camera.reshape(h, w, 3), frame_id=frame_id, stamp=stamp
+            )
+            self._cloud_pubs[i].publish(cloud)
+            info = intrinsics_to_camera_info(
+                self._intrinsics, Header(frame_id=frame_id, stamp=stamp)
+            )
+            self._info_pubs[i].publish(info)
+
+    def _publish_truth(self, sim_time: float) -> None:
+        if self.world.object is None:
+            return
+        pose = self.world.object_pose()
+        truth = {
+            "object": self.world.object.category,
+            "position": pose[:3, 3].round(5).tolist(),
+            "rotation": pose[:3, :3].round(5).tolist(),
+            "held": self.world.object_held(),
+            "lifted": self.world.object_lifted(),
+            "gripper_width": round(self.arm.gripper_width(), 5),
+            "sim_time": round(sim_time, 4),
+        }
+        self._truth_pub.publish(String(data=json.dumps(truth)))
+
+    # --- commands ------------------------------------------------------------------------------
+
+    def _on_trajectory(self, msg: JointTrajectory) -> None:
+        try:
+            arrays = joint_trajectory_to_arrays(msg)
+            trajectory = JointTrajectoryData(
+                times=arrays.times - arrays.times[0],
+                positions=arrays.positions,
+                velocities=(
+                    arrays.velocities
+                    if arrays.velocities is not None
+                    else np.zeros_like(arrays.positions)
+                ),
+                accelerations=arrays.accelerations,
+                joint_names=arrays.joint_names,
+            )
+        except ValueError as exc:
+            self._report(False, f"trajectory rejected, nothing was sent: {exc}")
+            return
+
+        def run() -> tuple[bool, str]:
+            try:
+                result = self.arm.execute(trajectory)
+            except TrajectoryLimitError as exc:
+                return False, str(exc)
+            return result.success, result.message
+
+        try:
+            self._report(*self._call(run))
+        except Exception as exc:
+            self._report(False, f"execution failed: {exc}")
+
+    def _report(self, success: bool, message: str) -> None:
+        if success:
+            self.get_logger().info(f"trajectory: {message}")
+        else:
+            self.get_logger().error(f"trajectory: {message}")
+        self._result_pub.publish(String(data=json.dumps({"success": success, "message": message})))
+
+    def _on_gripper(self, msg: Float64) -> None:
+        width = float(msg.data)
+        if not np.isfinite(width) or not 0.0 <= width <= 0.08:
+            self.get_logger().error(
+                f"gripper width must be in [0, 0.08] m, got {msg.data}; ignored"
+            )
+            return
+
+        def run() -> float:
+            if width >= self.arm.gripper_width():
+                return self.arm.open_gripper(width)
+            return self.arm.close_gripper(width, self.config.gripper_force)
+
+        try:
+            reached = float(self._call(run))
+        except Exception as exc:
+            self.get_logger().error(f"gripper command failed: {exc}")
+            return
+        self.get_logger().info(f"gripper at {reached * 1000:.1f} mm (asked {width * 1000:.1f})")
+        self._gripper_result_pub.publish(String(data=json.dumps({"width": reached})))
+
+    def _on_reset(self, request, response):
+        if request.object not in CATEGORIES:
+            response.success = False
+            response.message = (
+                f"unknown object {request.object!r}; choose one of {list(CATEGORIES)}"
+            )
+            return response
+        pose = (request.x, request.y, request.yaw) if request.use_pose else None
+
+        def run():
+            self.world.reset_scene(request.object, pose, seed=int(request.seed))
+            return self.world.object_pose()
+
+        try:
+            result = self._call(run)
+        except Exception as exc:
+            response.success, response.message = False, f"reset failed: {exc}"
+            return response
+        response.success = True
+        response.message = f"placed a {request.object} (seed {request.seed})"
+        response.object_pose = matrix_to_pose(result)
+        self._next_camera = 0.0  # publish the new scene right away
+        return response
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10)
+        self.world.close()
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = SimNode()
+        except (ValueError, OSError, RuntimeError) as exc:
+            rclpy.logging.get_logger("sim_node").fatal(str(exc))
+            raise SystemExit(1) from None
+        executor = MultiThreadedExecutor(num_threads=2)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
