@@ -48,6 +48,9 @@ setup(
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [
+            f"affordance_node = {PACKAGE}.affordance_node:main",
+            f"grasp_node = {PACKAGE}.grasp_node:main",
+            f"sim_node = {PACKAGE}.sim_node:main",
             f"cloud_inspector = {PACKAGE}.cloud_inspector:main",
             f"bag_record = {PACKAGE}.bag_record:main",
             f"bag_play = {PACKAGE}.bag_play:main",

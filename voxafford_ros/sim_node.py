@@ -40,7 +40,7 @@ from msg_adapters.geometry import matrix_to_pose
 from msg_adapters.joints import arrays_to_joint_state, joint_trajectory_to_arrays
 from msg_adapters.point_cloud2 import create_cloud
 from sim.arm import PyBulletArm
-from sim.cameras import write_calibration_yaml
+from sim.cameras import intrinsics, write_calibration_yaml
 from sim.objects import CATEGORIES
 from sim.world import SimWorld, SimWorldConfig
 from voxafford_core.config import check_choice, check_positive, check_range, param
@@ -102,30 +102,36 @@ class SimNode(Node):
                 round(cam.width * cfg.camera_scale), round(cam.height * cfg.camera_scale)
             )
             world_cfg = replace(world_cfg, cameras=replace(world_cfg.cameras, camera=scaled))
-        self.world = SimWorld(world_cfg)
-        self.arm = PyBulletArm(self.world)
-        self.world.reset_scene(cfg.object, seed=cfg.seed)
-        self.calibration_path = cfg.calibration_path()
-        self.calibration_path.parent.mkdir(parents=True, exist_ok=True)
-        write_calibration_yaml(str(self.calibration_path), self.world.cameras)
-
-        rig = self.world.cameras
-        cam = rig.config.camera
+        self._world_cfg = world_cfg
+        cam = world_cfg.cameras.camera
+        names = world_cfg.cameras.names
         self._cloud_pubs = [
             self.create_publisher(PointCloud2, f"/{name}/points", qos_profile_sensor_data)
-            for name in rig.names
+            for name in names
         ]
         self._info_pubs = [
             self.create_publisher(CameraInfo, f"/{name}/camera_info", qos_profile_sensor_data)
-            for name in rig.names
+            for name in names
         ]
-        from sim.cameras import intrinsics
-
         self._intrinsics = CameraIntrinsics(width=cam.width, height=cam.height, K=intrinsics(cam))
         self._joint_pub = self.create_publisher(JointState, "/joint_states", 10)
         self._truth_pub = self.create_publisher(String, "~/ground_truth", 10)
         self._result_pub = self.create_publisher(String, "~/trajectory_result", 10)
         self._gripper_result_pub = self.create_publisher(String, "~/gripper_result", 10)
+
+        self._commands: queue.Queue[tuple[Callable[[], object], queue.Queue]] = queue.Queue()
+        self._next_joint = self._next_camera = self._next_truth = 0.0
+        self.busy = threading.Event()  # a trajectory or gripper motion is running
+        self._stop = threading.Event()
+        # PyBullet (and its EGL context) belongs to the thread that creates it: the simulation
+        # thread builds the world and makes every PyBullet call.
+        self._ready = threading.Event()
+        self._start_error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="simulation", daemon=True)
+        self._thread.start()
+        self._ready.wait()
+        if self._start_error is not None:
+            raise RuntimeError(f"the simulation did not start: {self._start_error}")
 
         commands = MutuallyExclusiveCallbackGroup()
         self.create_subscription(
@@ -135,18 +141,6 @@ class SimNode(Node):
             Float64, cfg.gripper_topic, self._on_gripper, 10, callback_group=commands
         )
         self.create_service(ResetScene, "~/reset_scene", self._on_reset, callback_group=commands)
-
-        self._commands: queue.Queue[tuple[Callable[[], object], queue.Queue]] = queue.Queue()
-        self._next_joint = 0.0
-        self._next_camera = 0.0
-        self._next_truth = 0.0
-        self._wall0 = time.monotonic()
-        self._sim0 = self.world.sim_time
-        self.busy = threading.Event()  # a trajectory or gripper motion is running
-        self.world.add_step_hook(self._after_step)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="simulation", daemon=True)
-        self._thread.start()
         self.get_logger().info(
             f"simulating a {cfg.object} ({self.world.renderer} renderer, {cam.width}x{cam.height} "
             f"cameras); calibration written to {self.calibration_path}"
@@ -154,21 +148,42 @@ class SimNode(Node):
 
     # --- simulation thread ---------------------------------------------------------------------
 
+    def _start_world(self) -> None:
+        cfg = self.config
+        self.world = SimWorld(self._world_cfg)
+        self.arm = PyBulletArm(self.world)
+        self.world.reset_scene(cfg.object, seed=cfg.seed)
+        self.calibration_path = cfg.calibration_path()
+        self.calibration_path.parent.mkdir(parents=True, exist_ok=True)
+        write_calibration_yaml(str(self.calibration_path), self.world.cameras)
+        self._wall0, self._sim0 = time.monotonic(), self.world.sim_time
+        self.world.add_step_hook(self._after_step)
+
     def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                work, reply = self._commands.get_nowait()
-            except queue.Empty:
-                self.world.step()
-                continue
-            self.busy.set()
-            try:
-                reply.put(work())
-            except Exception as exc:  # the simulation thread must survive any command
-                self.get_logger().error(f"simulation command failed: {exc!r}")
-                reply.put(exc)
-            finally:
-                self.busy.clear()
+        try:
+            self._start_world()
+        except Exception as exc:
+            self._start_error = exc
+            return
+        finally:
+            self._ready.set()
+        try:
+            while not self._stop.is_set():
+                try:
+                    work, reply = self._commands.get_nowait()
+                except queue.Empty:
+                    self.world.step()
+                    continue
+                self.busy.set()
+                try:
+                    reply.put(work())
+                except Exception as exc:  # the simulation thread must survive any command
+                    self.get_logger().error(f"simulation command failed: {exc!r}")
+                    reply.put(exc)
+                finally:
+                    self.busy.clear()
+        finally:
+            self.world.close()
 
     def _call(self, work: Callable[[], object]) -> object:
         """Run ``work`` on the simulation thread and return its result (or raise its error)."""
@@ -325,7 +340,6 @@ class SimNode(Node):
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=10)
-        self.world.close()
 
 
 def main(args: list[str] | None = None) -> None:

@@ -1,0 +1,236 @@
+"""The composed tiny model: training API, gradients, ablations, single pass vs generate."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from modeling_helpers import cloud, perturb_zero_inits, tiny
+
+from voxafford_core.modeling.language_model import DEFAULT_ANSWER, default_answer
+
+
+@pytest.fixture(scope="module")
+def model():
+    return tiny()
+
+
+def test_forward_shapes_and_losses(model):
+    out = model(cloud(2), ["grasp the mug", "pour the water"], labels_text=True)
+    assert out.logits.shape == (2, 256)
+    assert out.lm_loss is not None and out.lm_loss.ndim == 0 and torch.isfinite(out.lm_loss)
+    assert out.aux["tokens"].shape == (2, 3, 32) and out.aux["gate"].shape == (2, 3)
+    assert model(cloud(2), ["a", "b"], labels_text=False).lm_loss is None
+
+
+def test_default_answer_contains_the_k_tokens():
+    assert DEFAULT_ANSWER == "Sure, <AFF_0><AFF_1><AFF_2>."
+    assert default_answer(1) == "Sure, <AFF_0>."
+
+
+def test_answer_without_aff_tokens_is_rejected(model):
+    with pytest.raises(ValueError, match="AFF_0"):
+        model(cloud(1), ["grasp"], answers=["no tokens here"])
+
+
+def test_identity_paths_at_init(model):
+    out = model(cloud(1), ["grasp"], labels_text=False)
+    assert torch.equal(out.aux["enhanced_tokens"], out.aux["tokens"])
+    seen = {}
+    hook = model.decoder.register_forward_hook(lambda m, args, o: seen.update(features=args[1]))
+    try:
+        scene = model.encode_scene(cloud(1))
+        model.decode(scene, ["grasp"])
+    finally:
+        hook.remove()
+    assert torch.equal(seen["features"], scene.features)
+
+
+def _grads(model, stage):
+    perturb_zero_inits(model)
+    model.freeze_for_stage(stage)
+    model.zero_grad(set_to_none=True)
+    out = model(cloud(2), ["grasp the mug", "pour"], labels_text=True)
+    (out.logits.square().mean() + out.lm_loss).backward()
+    return {n: p for n, p in model.named_parameters()}
+
+
+def test_stage2_gradients_reach_every_trainable_part_and_no_frozen_one():
+    model = tiny()
+    params = _grads(model, 2)
+    trainable = [n for n, p in params.items() if p.requires_grad]
+    frozen = [n for n, p in params.items() if not p.requires_grad]
+    assert any("lora_A" in n for n in trainable) and "language_model.aff_embed" in trainable
+    assert not any(n.startswith(("point_encoder.", "voxel_encoder.")) for n in trainable)
+    assert all(
+        "lora_" in n or n.startswith("language_model.aff") or not n.startswith("language_model.")
+        for n in trainable
+    )
+    for n in trainable:
+        g = params[n].grad
+        assert g is not None and g.abs().sum() > 0, f"no gradient reached {n}"
+    for n in frozen:
+        assert params[n].grad is None, f"frozen {n} got a gradient"
+    groups = {model._group_of(n) for n in trainable}
+    assert groups == {
+        "lora",
+        "aff_tokens",
+        "scene_projector",
+        "token_projection",
+        "fusion",
+        "propagation",
+        "point_backbone",
+        "decoder",
+    }
+
+
+def test_stage1_trains_backbone_and_decoder_only():
+    model = tiny()
+    params = _grads(model, 1)
+    for n, p in params.items():
+        if n.startswith(("point_backbone.", "decoder.")):
+            assert p.requires_grad and p.grad is not None and p.grad.abs().sum() > 0, n
+        else:
+            assert not p.requires_grad and p.grad is None, n
+    with pytest.raises(ValueError, match="stage"):
+        model.freeze_for_stage(3)
+
+
+def _run_with_hooks(model, points, text="grasp the mug"):
+    seen = {}
+    hooks = [
+        model.prompt.register_forward_hook(lambda m, a, o: seen.update(prompt_in=a[1])),
+        model.injection.register_forward_hook(lambda m, a, o: seen.update(inject_in=a[1], f_hat=o)),
+        model.decoder.register_forward_hook(lambda m, a, o: seen.update(decoder_features=a[1])),
+    ]
+    try:
+        with torch.no_grad():
+            scene = model.encode_scene(points)
+            out = model.decode(scene, [text])
+    finally:
+        for h in hooks:
+            h.remove()
+    return scene, out, seen
+
+
+def test_full_model_routes_enhanced_to_prompt_and_original_to_injection():
+    model = tiny()
+    perturb_zero_inits(model)
+    scene, out, seen = _run_with_hooks(model, cloud(1))
+    t, t_hat = out.aux["tokens"], out.aux["enhanced_tokens"]
+    assert not torch.allclose(t, t_hat)
+    assert torch.equal(seen["prompt_in"], t_hat) and torch.equal(seen["inject_in"], t)
+    assert not torch.allclose(seen["decoder_features"], scene.features)
+
+
+@pytest.mark.parametrize(
+    ("switch", "check"),
+    [
+        (
+            {"use_fusion": False},
+            lambda s, o, seen: torch.equal(o.aux["enhanced_tokens"], o.aux["tokens"]),
+        ),
+        (
+            {"use_injection": False},
+            lambda s, o, seen: (
+                torch.equal(seen["decoder_features"], s.features) and "inject_in" not in seen
+            ),
+        ),
+        (
+            {"prompt_tokens": "original", "injection_tokens": "enhanced"},
+            lambda s, o, seen: (
+                torch.equal(seen["prompt_in"], o.aux["tokens"])
+                and torch.equal(seen["inject_in"], o.aux["enhanced_tokens"])
+            ),
+        ),
+        (
+            {"prompt_tokens": "enhanced", "injection_tokens": "enhanced"},
+            lambda s, o, seen: (
+                torch.equal(seen["prompt_in"], o.aux["enhanced_tokens"])
+                and torch.equal(seen["inject_in"], o.aux["enhanced_tokens"])
+            ),
+        ),
+        (
+            {"prompt_tokens": "original", "injection_tokens": "original"},
+            lambda s, o, seen: (
+                torch.equal(seen["prompt_in"], o.aux["tokens"])
+                and torch.equal(seen["inject_in"], o.aux["tokens"])
+            ),
+        ),
+        ({"gate": "direct_add"}, lambda s, o, seen: torch.equal(o.aux["gate"], torch.ones(1, 3))),
+    ],
+)
+def test_ablation_switches(switch, check):
+    model = tiny(ablation=switch)
+    perturb_zero_inits(model)
+    scene, out, seen = _run_with_hooks(model, cloud(1))
+    assert check(scene, out, seen)
+    assert torch.isfinite(out.logits).all()
+
+
+def test_concat_aggregation_uses_projection():
+    model = tiny(ablation={"aggregation": "concat"})
+    assert hasattr(model.prompt, "concat_proj") and not hasattr(model.prompt, "cross_attn")
+    assert model(cloud(1), ["grasp"], labels_text=False).logits.shape == (1, 256)
+
+
+@pytest.mark.parametrize(
+    ("scales", "level"), [((16,), 16), ((32,), 32), ((64,), 64), ((32, 32, 32), 32)]
+)
+def test_scale_ablations_pair_tokens_with_scales(scales, level):
+    model = tiny(ablation={"scales": scales})
+    k = len(scales)
+    assert model.config.num_aff_tokens == k and len(model.language_model.aff_ids) == k
+    ch = model.voxel_encoder.scale_channels[level]
+    assert all(r.phi.in_features == ch for r in model.fusion.retrieval)
+    out = model(cloud(1), ["grasp"], labels_text=True)
+    assert out.aux["tokens"].shape == (1, k, 32) and out.logits.shape == (1, 256)
+
+
+@pytest.mark.parametrize(("llm_input", "extra"), [("point", 17), ("voxel", 16), ("both", 33)])
+def test_llm_input_ablation_changes_the_prompt(llm_input, extra):
+    model = tiny(ablation={"llm_input": llm_input})
+    scene = model.encode_scene(cloud(1))
+    pre = len(model.language_model._preamble_ids)
+    assert scene.prefix.shape[1] == pre + extra  # point: 1 cls + 16 groups; voxel: 16 group centres
+    assert model.decode(scene, ["grasp"]).logits.shape == (1, 256)
+
+
+def test_cached_prefix_equals_full_pass_and_padding_is_harmless():
+    model = tiny().eval()
+    perturb_zero_inits(model)
+    texts = ["grasp", "pour the hot water out of the kettle"]
+    with torch.no_grad():
+        scene = model.encode_scene(cloud(1))
+        full = model.decode(scene, texts).logits
+        cached_scene = model.encode_scene(cloud(1), cache_prefix=True)
+        cached = model.decode(cached_scene, texts).logits
+        alone = model.decode(cached_scene, texts[:1]).logits
+    assert torch.allclose(full, cached, atol=1e-5)
+    assert torch.allclose(alone[0], cached[0], atol=1e-5)
+
+
+def test_single_pass_and_generate_give_the_same_token_states():
+    model = tiny().eval()
+    perturb_zero_inits(model)
+    lm = model.language_model
+    query = "grasp the mug"
+    answer = lm.encode(DEFAULT_ANSWER)
+    n_query = len(lm.encode(lm.config.query_template.format(query=query)))
+
+    def force_answer(input_ids, scores):
+        # The random model would not produce the answer by itself; this makes it do so.
+        forced = torch.full_like(scores, float("-inf"))
+        forced[..., answer[input_ids.shape[1] - n_query]] = 0.0
+        return forced
+
+    with torch.no_grad():
+        scene = model.encode_scene(cloud(1), cache_prefix=True)
+        generated, states = lm.generate(scene.prefix_cache, query, logits_processor=force_answer)
+        suffix = lm.suffix_batch([query], truncate_after_aff=True)
+        hidden = lm.forward_cached(scene.prefix_cache, suffix)
+        single = lm.gather_aff(hidden, suffix.aff_positions)[0]
+    assert generated == answer[: len(generated)] and set(lm.aff_ids) <= set(generated)
+    assert states is not None and torch.allclose(states, single, atol=1e-5)
+    # Unforced, the random model does not emit all K tokens: generate reports that.
+    _, none_states = lm.generate(scene.prefix_cache, query, max_new_tokens=4)
+    assert none_states is None

@@ -1,0 +1,104 @@
+"""The stateful predictor: set the scene once, query many times."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from voxafford_core.checkpoint import save_checkpoint
+from voxafford_core.predictor import AffordancePredictor
+
+
+@pytest.fixture(scope="module")
+def predictor():
+    pred = AffordancePredictor.from_preset("tiny", seed=0)
+    gen = torch.Generator().manual_seed(2)
+    with torch.no_grad():
+        for name, p in pred.model.named_parameters():
+            if name.startswith(("fusion.W.", "injection.f_zero.")) or "lora_B" in name:
+                p.copy_(0.3 * torch.randn(p.shape, generator=gen))
+    return pred
+
+
+def _cloud(n, seed=0):
+    return np.random.default_rng(seed).normal(size=(n, 3)).astype(np.float32) * 0.1 + 1.0
+
+
+def test_query_scores_every_input_point(predictor):
+    pts = _cloud(700)
+    predictor.set_scene(pts)
+    s = predictor.query("grasp the mug by its handle")
+    assert s.shape == (700,) and s.dtype == np.float32
+    assert (s >= 0).all() and (s <= 1).all() and s.std() > 0
+
+
+def test_batched_queries_match_single_ones(predictor):
+    predictor.set_scene(_cloud(300))
+    texts = ["grasp", "pour the water out of it", "lift"]
+    batch = predictor.query(texts)
+    assert batch.shape == (3, 300)
+    for i, t in enumerate(texts):
+        np.testing.assert_allclose(batch[i], predictor.query(t), atol=1e-5)
+    assert not np.allclose(batch[0], batch[1])
+
+
+@pytest.mark.parametrize("n", [1, 5, 256, 1000])
+def test_any_number_of_points(predictor, n):
+    predictor.set_scene(_cloud(n, seed=n))
+    assert predictor.query("grasp").shape == (n,)
+
+
+def test_scores_do_not_depend_on_frame_or_unit(predictor):
+    pts = _cloud(256)
+    predictor.set_scene(pts)
+    a = predictor.query("grasp")
+    predictor.set_scene(pts * 1000.0 - 3.0)  # millimetres, shifted
+    np.testing.assert_allclose(predictor.query("grasp"), a, atol=1e-4)
+
+
+def test_bad_inputs_are_explained():
+    pred = AffordancePredictor.from_preset("tiny")
+    with pytest.raises(ValueError, match="set_scene"):
+        pred.query("grasp")
+    with pytest.raises(ValueError, match=r"\(N, 3\)"):
+        pred.set_scene(np.zeros((10, 2)))
+    with pytest.raises(ValueError, match="empty"):
+        pred.set_scene(np.zeros((0, 3)))
+    bad = _cloud(10)
+    bad[3, 1] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        pred.set_scene(bad)
+    pred.set_scene(_cloud(10))
+    with pytest.raises(ValueError, match="non-empty"):
+        pred.query("  ")
+    with pytest.raises(ValueError, match="at least one"):
+        pred.query([])
+
+
+def test_from_checkpoint(tmp_path, predictor):
+    with pytest.raises(FileNotFoundError, match="checkpoint"):
+        AffordancePredictor.from_checkpoint(tmp_path / "none")
+    save_checkpoint(predictor.model, tmp_path)
+    loaded = AffordancePredictor.from_checkpoint(tmp_path)
+    pts = _cloud(200)
+    predictor.set_scene(pts)
+    loaded.set_scene(pts)
+    np.testing.assert_array_equal(loaded.query("grasp"), predictor.query("grasp"))
+
+
+def test_dtype_is_selectable():
+    pred = AffordancePredictor.from_preset("tiny", dtype=torch.bfloat16)
+    assert pred.model.decoder.mask_token.weight.dtype == torch.bfloat16
+    pred.set_scene(_cloud(100))
+    s = pred.query("grasp")
+    assert s.dtype == np.float32 and s.shape == (100,)
+
+
+def test_dense_clouds_are_subsampled_and_mapped_back(predictor):
+    pts = _cloud(5000, seed=4)
+    predictor.set_scene(pts)
+    s = predictor.query("grasp")
+    assert s.shape == (5000,)
+    # Every score is the score of some sampled point (nearest-neighbour copy).
+    assert len(np.unique(s)) <= predictor.model.config.num_points

@@ -1,0 +1,324 @@
+"""The language model: a Hugging Face causal LM with LoRA and K affordance tokens.
+
+Prompt layout (so the scene part can be cached and shared by every query)::
+
+    [preamble][scene tokens (inputs_embeds)] | [query text][answer with <AFF_0> ... <AFF_{K-1}>]
+    '------------- prefix: once per scene -------' '------------ suffix: per query ---------------'
+
+The last-layer hidden states at the ``<AFF_j>`` positions are the affordance tokens ``t_j``.
+The affordance tokens' input embeddings and output logits rows are small trainable tensors of
+this module (``aff_embed``, ``aff_out``), so the LLM's own embedding matrix stays frozen and a
+checkpoint holds only ``K x hidden`` values for them.
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from voxafford_core.modeling.config import LanguageModelConfig
+
+IGNORE_INDEX = -100
+
+
+def aff_token_names(num_tokens: int) -> list[str]:
+    """``['<AFF_0>', ..., '<AFF_{K-1}>']``."""
+    return [f"<AFF_{j}>" for j in range(num_tokens)]
+
+
+def default_answer(num_tokens: int = 3, template: str = "Sure, {tokens}.") -> str:
+    """The fixed answer the model is trained to produce, containing the K affordance tokens."""
+    return template.format(tokens="".join(aff_token_names(num_tokens)))
+
+
+DEFAULT_ANSWER = default_answer(3)
+
+
+@dataclass
+class SuffixBatch:
+    """A right-padded batch of per-query token ids.
+
+    ``ids (Q, L)``, ``mask (Q, L)`` (1 = real token), ``aff_positions (Q, K)`` index into ``L``,
+    ``labels (Q, L)`` (next-token targets for the answer part, ``IGNORE_INDEX`` elsewhere).
+    """
+
+    ids: torch.Tensor
+    mask: torch.Tensor
+    aff_positions: torch.Tensor
+    labels: torch.Tensor
+
+
+class AffordanceLanguageModel(nn.Module):
+    """Wraps a PEFT-LoRA causal LM; see the module docstring for the prompt layout."""
+
+    def __init__(
+        self, *, config: LanguageModelConfig, causal_lm: nn.Module, tokenizer, num_aff_tokens: int
+    ) -> None:
+        super().__init__()
+        from peft import LoraConfig, get_peft_model
+
+        self.config = config
+        self.tokenizer = tokenizer
+        self.num_aff_tokens = num_aff_tokens
+        names = aff_token_names(num_aff_tokens)
+        tokenizer.add_tokens(names, special_tokens=True)
+        self.aff_ids: list[int] = tokenizer.convert_tokens_to_ids(names)
+        if tokenizer.pad_token_id is None:
+            tokenizer.pad_token = tokenizer.eos_token
+        vocab = causal_lm.get_input_embeddings().weight.shape[0]
+        if max(self.aff_ids) >= vocab:
+            causal_lm.resize_token_embeddings(len(tokenizer), mean_resizing=False)
+        if config.max_layers and config.max_layers < causal_lm.config.num_hidden_layers:
+            _truncate_layers(causal_lm, config.max_layers)
+        for p in causal_lm.parameters():
+            p.requires_grad_(False)
+        emb = causal_lm.get_input_embeddings().weight
+        hidden = emb.shape[1]
+        mean = emb.detach().float().mean(0)
+        std = emb.detach().float().std(0).mean().item()
+        gen = torch.Generator().manual_seed(0)
+        init = mean + std * torch.randn(num_aff_tokens, hidden, generator=gen)
+        self.aff_embed = nn.Parameter(init.to(emb.dtype).clone())
+        self.aff_out = nn.Parameter(init.to(emb.dtype).clone())
+        lora = LoraConfig(
+            r=config.lora_r,
+            lora_alpha=config.lora_alpha,
+            lora_dropout=config.lora_dropout,
+            target_modules=list(config.lora_targets),
+            bias="none",
+        )
+        try:
+            self.llm = get_peft_model(causal_lm, lora)
+        except ValueError as err:
+            raise ValueError(
+                f"LoRA targets {config.lora_targets} not found in {type(causal_lm).__name__}; "
+                f"set language_model.lora_targets (Llama/Qwen3: q_proj, k_proj, v_proj, o_proj; "
+                f"Phi-3/4: qkv_proj, o_proj): {err}"
+            ) from err
+        params = inspect.signature(self.backbone.forward).parameters
+        self._cache_kw = "cache" if "cache" in params else "past_key_values"
+        self._preamble_ids = self.encode(config.preamble)
+
+    # ----------------------------------------------------------------------------- plumbing
+    @property
+    def backbone(self) -> nn.Module:
+        """The decoder stack (no LM head), with LoRA layers in place."""
+        return self.llm.get_base_model().get_decoder()
+
+    @property
+    def lm_head(self) -> nn.Module:
+        return self.llm.get_base_model().get_output_embeddings()
+
+    @property
+    def hidden_size(self) -> int:
+        return int(self.aff_embed.shape[1])
+
+    def encode(self, text: str) -> list[int]:
+        return list(self.tokenizer(text, add_special_tokens=False)["input_ids"])
+
+    def embed(self, ids: torch.Tensor) -> torch.Tensor:
+        """Input embeddings ``(B, L, H)`` of ``ids (B, L)``; affordance tokens use ``aff_embed``."""
+        table = self.llm.get_base_model().get_input_embeddings()
+        out = table(ids)
+        for j, tid in enumerate(self.aff_ids):
+            hit = (ids == tid).unsqueeze(-1)
+            out = torch.where(hit, self.aff_embed[j].to(out.dtype), out)
+        return out
+
+    def _run(self, embeds: torch.Tensor, mask: torch.Tensor, cache=None, use_cache: bool = False):
+        kwargs = {"inputs_embeds": embeds, "attention_mask": mask, "use_cache": use_cache}
+        if cache is not None:
+            kwargs[self._cache_kw] = cache
+        out = self.backbone(**kwargs)
+        new_cache = None
+        if use_cache:
+            new_cache = out["cache"] if "cache" in out else out["past_key_values"]
+        return out.last_hidden_state, new_cache
+
+    # ----------------------------------------------------------------------------- prompt
+    def prefix_embeds(self, scene_tokens: torch.Tensor) -> torch.Tensor:
+        """``[preamble][scene tokens]`` as embeddings ``(B, P, H)``; ``scene_tokens (B, S, H)``."""
+        b = scene_tokens.shape[0]
+        ids = torch.tensor(self._preamble_ids, dtype=torch.long, device=scene_tokens.device)
+        pre = self.embed(ids.unsqueeze(0)).expand(b, -1, -1)
+        return torch.cat([pre, scene_tokens.to(pre.dtype)], dim=1)
+
+    def suffix_batch(
+        self,
+        queries: Sequence[str],
+        answers: Sequence[str] | None = None,
+        *,
+        truncate_after_aff: bool = False,
+        device: torch.device | str = "cpu",
+    ) -> SuffixBatch:
+        """Tokenise ``query_template`` + answer per query, right-padded.
+
+        With ``truncate_after_aff`` the suffix stops at ``<AFF_{K-1}>`` (inference: causal
+        attention makes later tokens irrelevant to the affordance states). Otherwise the EOS
+        token is appended so the LM loss also teaches the model to stop.
+        """
+        if answers is None:
+            answers = [default_answer(self.num_aff_tokens, self.config.answer_template)] * len(
+                queries
+            )
+        if len(answers) != len(queries):
+            raise ValueError(f"got {len(queries)} instructions but {len(answers)} answers")
+        rows, label_rows, aff_rows = [], [], []
+        eos = self.tokenizer.eos_token_id
+        for q, a in zip(queries, answers):
+            if not isinstance(q, str) or not q.strip():
+                raise ValueError(f"instruction must be a non-empty string, got {q!r}")
+            q_ids = self.encode(self.config.query_template.format(query=q))
+            a_ids = self.encode(a)
+            pos = []
+            for j, tid in enumerate(self.aff_ids):
+                if tid not in a_ids:
+                    raise ValueError(
+                        f"answer {a!r} lacks <AFF_{j}>; use default_answer() or include all K"
+                    )
+                pos.append(len(q_ids) + a_ids.index(tid))
+            if truncate_after_aff:
+                a_ids = a_ids[: max(pos) - len(q_ids) + 1]
+            elif eos is not None:
+                a_ids = [*a_ids, eos]
+            ids = q_ids + a_ids
+            labels = [IGNORE_INDEX] * len(ids)
+            # Position i predicts token i + 1: the last query token predicts the first answer token.
+            for i in range(len(q_ids) - 1, len(ids) - 1):
+                labels[i] = ids[i + 1]
+            rows.append(ids)
+            label_rows.append(labels)
+            aff_rows.append(pos)
+        length = max(len(r) for r in rows)
+        pad = self.tokenizer.pad_token_id
+        ids = torch.full((len(rows), length), pad, dtype=torch.long)
+        mask = torch.zeros(len(rows), length, dtype=torch.long)
+        labels = torch.full((len(rows), length), IGNORE_INDEX, dtype=torch.long)
+        for i, (r, lab) in enumerate(zip(rows, label_rows)):
+            ids[i, : len(r)] = torch.tensor(r)
+            mask[i, : len(r)] = 1
+            labels[i, : len(lab)] = torch.tensor(lab)
+        return SuffixBatch(
+            ids=ids.to(device),
+            mask=mask.to(device),
+            aff_positions=torch.tensor(aff_rows, device=device),
+            labels=labels.to(device),
+        )
+
+    # ----------------------------------------------------------------------------- passes
+    def forward_full(self, prefix: torch.Tensor, suffix: SuffixBatch) -> torch.Tensor:
+        """One pass over ``[prefix (B, P, H)][suffix]`` -> suffix hidden states ``(B, L, H)``."""
+        b, p = prefix.shape[:2]
+        embeds = torch.cat([prefix, self.embed(suffix.ids)], dim=1)
+        mask = torch.cat(
+            [torch.ones(b, p, dtype=suffix.mask.dtype, device=prefix.device), suffix.mask], dim=1
+        )
+        hidden, _ = self._run(embeds, mask)
+        return hidden[:, p:]
+
+    @torch.no_grad()
+    def cache_prefix(self, prefix: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Run the prefix ``(1, P, H)`` once; per-layer ``(keys, values)`` shared by all queries."""
+        mask = torch.ones(prefix.shape[:2], dtype=torch.long, device=prefix.device)
+        _, cache = self._run(prefix, mask, use_cache=True)
+        return [(layer.keys, layer.values) for layer in cache.layers]
+
+    def _expand_cache(self, kv: list[tuple[torch.Tensor, torch.Tensor]], batch: int):
+        from transformers import DynamicCache
+
+        # expand() is a view; the cache concatenates new keys into fresh tensors, so the shared
+        # prefix is never written to.
+        data = [(k.expand(batch, -1, -1, -1), v.expand(batch, -1, -1, -1)) for k, v in kv]
+        return DynamicCache(ddp_cache_data=data, config=self.llm.get_base_model().config)
+
+    def forward_cached(
+        self, kv: list[tuple[torch.Tensor, torch.Tensor]], suffix: SuffixBatch
+    ) -> torch.Tensor:
+        """Run only the suffix over a cached prefix -> suffix hidden states ``(Q, L, H)``."""
+        q = suffix.ids.shape[0]
+        p = kv[0][0].shape[-2]
+        cache = self._expand_cache(kv, q)
+        mask = torch.cat(
+            [torch.ones(q, p, dtype=suffix.mask.dtype, device=suffix.ids.device), suffix.mask],
+            dim=1,
+        )
+        hidden, _ = self._run(self.embed(suffix.ids), mask, cache=cache, use_cache=True)
+        return hidden
+
+    @staticmethod
+    def gather_aff(hidden: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
+        """Hidden states ``(B, K, H)`` at ``positions (B, K)`` of ``hidden (B, L, H)``."""
+        return torch.gather(hidden, 1, positions.unsqueeze(-1).expand(-1, -1, hidden.shape[-1]))
+
+    def logits(self, hidden: torch.Tensor) -> torch.Tensor:
+        """Vocabulary logits ``(..., V)`` with the affordance tokens' columns from ``aff_out``."""
+        out = self.lm_head(hidden)
+        aff = hidden @ self.aff_out.to(hidden.dtype).t()
+        idx = torch.tensor(self.aff_ids, device=hidden.device)
+        return out.index_copy(-1, idx, aff.to(out.dtype))
+
+    def lm_loss(self, hidden: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+        """Cross-entropy of the answer tokens; only labelled positions go through the LM head."""
+        sel = labels != IGNORE_INDEX
+        if not sel.any():
+            return hidden.sum() * 0.0
+        logits = self.logits(hidden[sel])
+        return F.cross_entropy(logits.float(), labels[sel])
+
+    @torch.no_grad()
+    def generate(
+        self,
+        kv: list[tuple[torch.Tensor, torch.Tensor]],
+        query: str,
+        *,
+        max_new_tokens: int = 32,
+        logits_processor: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
+    ) -> tuple[list[int], torch.Tensor | None]:
+        """Greedy token-by-token generation after the cached prefix.
+
+        Returns the generated ids and the affordance states ``(K, H)``: the last-layer hidden
+        state of each ``<AFF_j>`` when it is fed back as input (the same state a single pass
+        over the finished answer gives), or ``None`` if not all K tokens were generated.
+        ``logits_processor(input_ids (1, L), scores (1, V)) -> scores`` as in Hugging Face.
+        """
+        device = kv[0][0].device
+        q_ids = self.encode(self.config.query_template.format(query=query))
+        ids = torch.tensor([q_ids], device=device)
+        cache = self._expand_cache(kv, 1)
+        p = kv[0][0].shape[-2]
+        seen: list[int] = []
+        states: dict[int, torch.Tensor] = {}
+        step_in = ids
+        eos = self.tokenizer.eos_token_id
+        for _ in range(max_new_tokens + 1):
+            mask = torch.ones(1, p + len(q_ids) + len(seen), dtype=torch.long, device=device)
+            hidden, cache = self._run(self.embed(step_in), mask, cache=cache, use_cache=True)
+            if seen and seen[-1] in self.aff_ids:
+                states[self.aff_ids.index(seen[-1])] = hidden[0, -1]
+            if len(states) == self.num_aff_tokens or len(seen) >= max_new_tokens:
+                break
+            scores = self.logits(hidden[:, -1])
+            if logits_processor is not None:
+                scores = logits_processor(torch.tensor([q_ids + seen], device=device), scores)
+            nxt = int(scores.argmax(-1))
+            if eos is not None and nxt == eos:
+                break
+            seen.append(nxt)
+            step_in = torch.tensor([[nxt]], device=device)
+        if len(states) < self.num_aff_tokens:
+            return seen, None
+        return seen, torch.stack([states[j] for j in range(self.num_aff_tokens)])
+
+
+def _truncate_layers(causal_lm: nn.Module, keep: int) -> None:
+    decoder = causal_lm.get_decoder()
+    decoder.layers = decoder.layers[:keep]
+    cfg = causal_lm.config
+    cfg.num_hidden_layers = keep
+    if isinstance(getattr(cfg, "layer_types", None), list):
+        cfg.layer_types = cfg.layer_types[:keep]

@@ -1,0 +1,52 @@
+"""Affordance-aware spatial propagation (paper Sec. 3.2).
+
+Eq. (4): p_aff = LN(q_aff + CrossAttention(q_aff, T_hat, T_hat)),  q_aff = f_q(mean_j t_j)
+Eq. (5): F_hat = F + f_zero(CrossAttention(F, T, T)),  f_zero zero-initialised
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from voxafford_core.modeling.common import CrossAttention
+
+
+class AffordancePrompt(nn.Module):
+    """Eq. (4). ``forward(original T (B, K, D), prompt tokens (B, K, D)) -> p_aff (B, 1, D)``.
+
+    ``aggregation='concat'`` is the "w/o token aggregation" ablation: the prompt tokens are
+    concatenated and projected instead of attended over, so each gets a fixed weight.
+    """
+
+    def __init__(self, *, dim: int, num_heads: int, num_tokens: int, aggregation: str) -> None:
+        super().__init__()
+        self.aggregation = aggregation
+        self.f_q = nn.Linear(dim, dim)
+        if aggregation == "attention":
+            self.cross_attn = CrossAttention(dim=dim, num_heads=num_heads)
+        else:
+            self.concat_proj = nn.Linear(num_tokens * dim, dim)
+        self.norm = nn.LayerNorm(dim)
+
+    def forward(self, tokens: torch.Tensor, prompt_tokens: torch.Tensor) -> torch.Tensor:
+        q_aff = self.f_q(tokens.mean(dim=1, keepdim=True))
+        if self.aggregation == "attention":
+            agg = self.cross_attn(q_aff, prompt_tokens, prompt_tokens)
+        else:
+            agg = self.concat_proj(prompt_tokens.flatten(1)).unsqueeze(1)
+        return self.norm(q_aff + agg)
+
+
+class FeatureInjection(nn.Module):
+    """Eq. (5). ``forward(F (B, N, D), tokens (B, K, D)) -> F_hat (B, N, D)``; identity at init."""
+
+    def __init__(self, *, dim: int, num_heads: int) -> None:
+        super().__init__()
+        self.cross_attn = CrossAttention(dim=dim, num_heads=num_heads)
+        self.f_zero = nn.Linear(dim, dim)
+        nn.init.zeros_(self.f_zero.weight)
+        nn.init.zeros_(self.f_zero.bias)
+
+    def forward(self, features: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
+        return features + self.f_zero(self.cross_attn(features, tokens, tokens))

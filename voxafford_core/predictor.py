@@ -1,0 +1,137 @@
+"""Stateful inference: set the scene once, query it many times (segment-anything's predictor).
+
+``set_scene`` does everything independent of the query: resampling to the model's point
+count, normalisation, voxelisation, voxel features, point features, point tokens and the LLM's
+key/value cache over the prompt prefix. ``query`` then runs the LLM over the query's own few
+tokens, the fusion, propagation and decoder, and maps the scores back to the original points.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from voxafford_core.modeling.voxafford import SceneEncoding, VoxAfford
+from voxafford_core.point_ops import farthest_point_sample, nearest_neighbor_map
+
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "small"
+
+
+class AffordancePredictor:
+    """``AffordancePredictor(model, device='cpu', dtype=torch.float32)``."""
+
+    def __init__(
+        self,
+        model: VoxAfford,
+        *,
+        device: str | torch.device = "cpu",
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        self.device = torch.device(device)
+        self.dtype = dtype
+        self.model = model.to(device=self.device, dtype=dtype).eval()
+        self._scene: SceneEncoding | None = None
+        self._back_index: torch.Tensor | None = None
+        self._num_input = 0
+
+    # ----------------------------------------------------------------------------- constructors
+    @classmethod
+    def from_checkpoint(
+        cls,
+        path: str | Path | None = None,
+        *,
+        device: str | torch.device = "cpu",
+        dtype: torch.dtype = torch.float32,
+    ) -> AffordancePredictor:
+        """Load a checkpoint directory; ``None``: ``voxafford_core/checkpoints/small``."""
+        from voxafford_core.checkpoint import load_checkpoint
+
+        path = Path(path) if path is not None else DEFAULT_CHECKPOINT
+        if not (path / "config.json").is_file():
+            raise FileNotFoundError(
+                f"no VoxAfford checkpoint at {path} (expected config.json and model.safetensors); "
+                "train one or pass the path of an existing checkpoint directory"
+            )
+        return cls(load_checkpoint(path), device=device, dtype=dtype)
+
+    @classmethod
+    def from_preset(
+        cls,
+        preset: str = "tiny",
+        *,
+        seed: int = 0,
+        device: str | torch.device = "cpu",
+        dtype: torch.dtype = torch.float32,
+        **overrides,
+    ) -> AffordancePredictor:
+        """An untrained model of a preset (random parts seeded with ``seed``)."""
+        from voxafford_core.build import build_voxafford
+
+        return cls(build_voxafford(preset, seed=seed, **overrides), device=device, dtype=dtype)
+
+    # ----------------------------------------------------------------------------- scene
+    @property
+    def has_scene(self) -> bool:
+        return self._scene is not None
+
+    def set_scene(self, points: np.ndarray) -> None:
+        """Encode the object ``points (N, 3)`` (any N >= 1, in any frame and unit)."""
+        pts = np.asarray(points)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise ValueError(f"points must be an (N, 3) array, got shape {pts.shape}")
+        if pts.shape[0] < 1:
+            raise ValueError("points is empty; set_scene needs at least one point")
+        if not np.isfinite(pts).all():
+            bad = int((~np.isfinite(pts)).any(axis=1).sum())
+            raise ValueError(
+                f"points has {bad} rows with NaN or infinite coordinates; drop them first"
+            )
+        with torch.inference_mode():
+            full = torch.as_tensor(pts, dtype=torch.float32, device=self.device)
+            sampled = self._resample(full)
+            self._scene = self.model.encode_scene(
+                sampled.unsqueeze(0).to(self.dtype), cache_prefix=True
+            )
+            # Map every input point to its nearest sampled point; scores are copied from there.
+            self._back_index = nearest_neighbor_map(full, sampled)
+            self._num_input = pts.shape[0]
+
+    def _resample(self, pts: torch.Tensor) -> torch.Tensor:
+        n, target = pts.shape[0], self.model.config.num_points
+        if n == target:
+            return pts
+        if n > target:
+            if n > 4 * target:
+                # FPS costs O(n * target); a seeded random pre-subsample keeps dense clouds fast.
+                gen = torch.Generator().manual_seed(0)
+                pts = pts[torch.randperm(n, generator=gen)[: 4 * target].to(pts.device)]
+            return pts[farthest_point_sample(pts.unsqueeze(0), target)[0]]
+        # Fewer points than the model needs: keep all and pad by sampling with replacement.
+        gen = torch.Generator().manual_seed(0)
+        extra = torch.randint(0, n, (target - n,), generator=gen).to(pts.device)
+        return torch.cat([pts, pts[extra]], dim=0)
+
+    def reset_scene(self) -> None:
+        self._scene = None
+        self._back_index = None
+
+    # ----------------------------------------------------------------------------- query
+    def query(self, text: str | Sequence[str]) -> np.ndarray:
+        """Per-point scores in [0, 1]: ``(N,)`` for a text, ``(Q, N)`` for a list of Q."""
+        if self._scene is None:
+            raise ValueError("no scene set; call set_scene(points) before query()")
+        single = isinstance(text, str)
+        texts = [text] if single else list(text)
+        if not texts:
+            raise ValueError("query needs at least one text")
+        for t in texts:
+            if not isinstance(t, str) or not t.strip():
+                raise ValueError(f"query text must be a non-empty string, got {t!r}")
+        with torch.inference_mode():
+            logits = self.model.decode(self._scene, texts).logits
+            scores = torch.sigmoid(logits.float())[:, self._back_index]
+        out = scores.cpu().numpy().astype(np.float32)
+        return out[0] if single else out
