@@ -150,7 +150,12 @@ def main(argv: list[str] | None = None) -> int:
             if time.monotonic() > deadline:
                 raise RuntimeError("sim_node did not start within 120 s")
             time.sleep(0.2)
-        procs.start("affordance_node", f"perception.calibration_file:={calibration}", *model)
+        procs.start(
+            "affordance_node",
+            f"perception.calibration_file:={calibration}",
+            "perception.max_cloud_age_s:=2.0",  # simulated cameras render at a few Hz
+            *model,
+        )
         procs.start("grasp_node")
         deadline = time.monotonic() + 180  # the model loads in affordance_node
         for waiting in (detect, client):

@@ -225,9 +225,14 @@ class SimNode(Node):
         self._joint_pub.publish(msg)
 
     def _publish_clouds(self) -> None:
-        stamp = self.get_clock().now().to_msg()
-        for i, frame in enumerate(self.world.cameras.render_all()):
-            frame_id = f"{frame.name}_optical_frame"
+        # One camera at a time, each stamped when it was rendered and sent at once, as three
+        # free-running cameras would: three back-to-back megabyte samples overrun the
+        # receivers' socket buffers and best-effort samples get dropped.
+        rig = self.world.cameras
+        for i, name in enumerate(rig.names):
+            frame = rig.render(i)
+            stamp = self.get_clock().now().to_msg()
+            frame_id = f"{name}_optical_frame"
             h, w = frame.depth.shape
             cloud = create_cloud(
                 frame.points_camera.reshape(h, w, 3), frame_id=frame_id, stamp=stamp
