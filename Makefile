@@ -94,7 +94,11 @@ demo: setup
 	$(PY) -m voxafford_ros.demo $(DEMO_ARGS)
 
 bench: setup
-	@for b in bench/*.py; do echo "==> $$b"; $(PY) $$b; done
+	@for b in bench/*.py; do echo "==> $$b"; $(PY) $$b $(BENCH_ARGS); done
+
+# One benchmark, e.g. `make bench-pick BENCH_ARGS="--trials 2"`.
+bench-%: setup
+	$(PY) bench/$*.py $(BENCH_ARGS)
 
 clean:
 	rm -rf $(BUILD) .pytest_cache .ruff_cache .hypothesis

@@ -1,0 +1,206 @@
+"""Start the project's nodes as processes, as ``ros2 run`` (or a launch file) would.
+
+``launch``/``launch_ros`` are not installable from PyPI, so the demo, the pick benchmark and the
+end-to-end tests use this small stand-in: each node runs from its ament-index executable in its
+own process group, logging to a file, and is stopped with SIGINT (then SIGKILL after a grace
+period).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+from ament_index_python.packages import get_package_prefix
+
+PACKAGE = "voxafford_ros"
+
+
+def executable(name: str, package: str = PACKAGE) -> str:
+    """``<prefix>/lib/<package>/<name>``, which is what ``ros2 run package name`` runs."""
+    path = Path(get_package_prefix(package)) / "lib" / package / name
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} is missing; run `make setup`")
+    return str(path)
+
+
+class NodeProcesses:
+    """Node processes logging to ``log_dir/<node>.log``."""
+
+    def __init__(self, log_dir: str | Path) -> None:
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def start(self, name: str, *params: str) -> subprocess.Popen:
+        """Start node ``name`` with ``params`` like ``"object:=mug"``."""
+        args = [executable(name), "--ros-args"]
+        for p in params:
+            args += ["-p", p]
+        with open(self.log_dir / f"{name}.log", "w") as log:
+            proc = subprocess.Popen(
+                args, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+            )
+        self.procs[name] = proc
+        return proc
+
+    def check(self) -> None:
+        """Raise ``RuntimeError`` with the log's tail if a node has exited."""
+        for name, proc in self.procs.items():
+            if proc.poll() is not None:
+                tail = (self.log_dir / f"{name}.log").read_text()[-2000:]
+                raise RuntimeError(f"{name} exited with code {proc.returncode}:\n{tail}")
+
+    def stop(self, grace_s: float = 20.0) -> dict[str, int]:
+        """SIGINT every node, SIGKILL what is left after ``grace_s``; return the exit codes."""
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGINT)
+        codes = {}
+        for name, proc in self.procs.items():
+            try:
+                codes[name] = proc.wait(timeout=grace_s)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                codes[name] = proc.wait()
+        return codes
+
+
+class SimPickSession:
+    """sim_node + affordance_node + grasp_node as processes, and a client node to drive them.
+
+    Used by ``make demo``, ``bench/pick.py`` and the end-to-end tests::
+
+        with SimPickSession(out_dir, object="mug", seed=0) as session:
+            reply = session.pick("grasp the mug by its handle")
+    """
+
+    def __init__(
+        self,
+        out_dir: str | Path,
+        *,
+        object: str = "mug",
+        seed: int = 0,
+        model: tuple[str, ...] = (),
+        camera_scale: float = 0.5,
+        start_timeout_s: float = 240.0,
+    ) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import PointCloud2
+        from std_msgs.msg import String
+
+        from voxafford_interfaces.srv import DetectAffordance, Pick, ResetScene
+
+        self.out_dir = Path(out_dir)
+        self.procs = NodeProcesses(self.out_dir)
+        self.latest: dict[str, object] = {}
+        calibration = self.out_dir / "cameras.yaml"
+        calibration.unlink(missing_ok=True)
+        self._own_context = not rclpy.ok()
+        if self._own_context:
+            rclpy.init()
+        self.node = rclpy.create_node("voxafford_session")
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        for topic, key, kind in (
+            ("/affordance_node/affordance_cloud", "affordance", PointCloud2),
+            ("/affordance_node/fused_cloud", "fused", PointCloud2),
+            ("/sim_node/ground_truth", "truth", String),
+        ):
+            self.node.create_subscription(
+                kind, topic, lambda m, k=key: self.latest.__setitem__(k, m), 1
+            )
+        self._pick = self.node.create_client(Pick, "/grasp_node/pick")
+        self._detect = self.node.create_client(
+            DetectAffordance, "/affordance_node/detect_affordance"
+        )
+        self._reset = self.node.create_client(ResetScene, "/sim_node/reset_scene")
+        try:
+            self.procs.start(
+                "sim_node",
+                f"object:={object}",
+                f"seed:={seed}",
+                "real_time_factor:=0.0",
+                f"camera_scale:={camera_scale}",
+                f"calibration_file:={calibration}",
+            )
+            deadline = time.monotonic() + start_timeout_s
+            while not calibration.is_file():  # written once the scene stands
+                self._wait_step(deadline, "sim_node to write its calibration")
+            self.procs.start(
+                "affordance_node",
+                f"perception.calibration_file:={calibration}",
+                "perception.max_cloud_age_s:=2.0",  # simulated cameras render at a few Hz
+                *model,
+            )
+            self.procs.start("grasp_node")
+            for client in (self._reset, self._detect, self._pick):
+                while not client.wait_for_service(timeout_sec=0.5):
+                    self._wait_step(deadline, f"{client.srv_name}")
+        except BaseException:
+            self.close()
+            raise
+
+    def _wait_step(self, deadline: float, what: str) -> None:
+        self.procs.check()
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"timed out waiting for {what}")
+        self.executor.spin_once(timeout_sec=0.2)
+
+    def call(self, client, request, timeout_s: float):
+        future = client.call_async(request)
+        deadline = time.monotonic() + timeout_s
+        while not future.done():
+            self._wait_step(deadline, f"an answer from {client.srv_name}")
+        for _ in range(5):  # the result topics published with the answer
+            self.executor.spin_once(timeout_sec=0.05)
+        return future.result()
+
+    def reset(self, object: str, seed: int, timeout_s: float = 120.0):
+        from voxafford_interfaces.srv import ResetScene
+
+        reply = self.call(self._reset, ResetScene.Request(object=object, seed=seed), timeout_s)
+        self.latest.clear()
+        return reply
+
+    def wait_for_clouds(self, timeout_s: float = 60.0) -> bool:
+        """Until affordance_node answers a detection (its cameras are flowing)."""
+        from voxafford_interfaces.srv import DetectAffordance
+
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            reply = self.call(self._detect, DetectAffordance.Request(query="grasp"), timeout_s)
+            if "no fresh cloud" not in reply.message:
+                return True
+            time.sleep(0.5)
+        return False
+
+    def pick(self, query: str, timeout_s: float = 600.0):
+        from voxafford_interfaces.srv import Pick
+
+        return self.call(self._pick, Pick.Request(query=query), timeout_s)
+
+    def truth(self) -> dict:
+        msg = self.latest.get("truth")
+        return json.loads(msg.data) if msg is not None else {}
+
+    def close(self) -> dict[str, int]:
+        import rclpy
+
+        codes = self.procs.stop()
+        self.executor.shutdown()
+        self.node.destroy_node()
+        if self._own_context:
+            rclpy.try_shutdown()
+        return codes
+
+    def __enter__(self) -> SimPickSession:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
