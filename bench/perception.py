@@ -15,7 +15,7 @@ Prints a table of median / p95 per chain and stage, the agreement of the two obj
 (overlap within one voxel, both ways, and the IoU that implies) and each one's precision /
 recall against the rendered ground truth; the last line is one JSON object.
 
-Run: ``PYTHONPATH=. python bench/perception.py [--repeats 20]``.
+Run: ``make bench-perception BENCH_ARGS="--repeats 20"``.
 """
 
 from __future__ import annotations
@@ -109,9 +109,79 @@ def stats(values: list[float]) -> tuple[float, float]:
     return float(np.median(values)), float(np.percentile(values, 95))
 
 
+def service_latency(scene, repeats: int) -> tuple[float, float, str]:
+    """Median query-to-reply ms of ``~/detect_affordance`` (client to reply, over DDS) and the
+    node's own median total, with the shipped model (the untrained ``small`` preset, same
+    architecture and cost, when no model is shipped yet)."""
+    import threading
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import PointCloud2
+
+    from msg_adapters.point_cloud2 import create_cloud
+    from voxafford_core.predictor import DEFAULT_CHECKPOINT, AffordancePredictor
+    from voxafford_interfaces.srv import DetectAffordance
+    from voxafford_ros.affordance_node import AffordanceNode
+
+    if (DEFAULT_CHECKPOINT / "config.json").is_file():
+        predictor, model = AffordancePredictor.from_checkpoint(), "shipped model"
+    else:
+        predictor, model = AffordancePredictor.from_preset("small"), "untrained small preset"
+    context = Context()
+    rclpy.init(context=context)
+    node = AffordanceNode(
+        context=context,
+        predictor=predictor,
+        calibration=scene.calibration,
+        parameter_overrides=[Parameter("perception.max_cloud_age_s", value=1e6)],
+    )
+    client_node = rclpy.create_node("bench_client", context=context)
+    frames = sorted(scene.clouds)
+    pubs = [
+        client_node.create_publisher(PointCloud2, f"/camera_{i}/points", qos_profile_sensor_data)
+        for i in range(len(frames))
+    ]
+    client = client_node.create_client(DetectAffordance, "/affordance_node/detect_affordance")
+    executor = MultiThreadedExecutor(num_threads=4, context=context)
+    executor.add_node(node)
+    executor.add_node(client_node)
+    threading.Thread(target=executor.spin, daemon=True).start()
+    try:
+        client.wait_for_service(timeout_sec=30)
+        now = client_node.get_clock().now().to_msg()
+        for pub, frame in zip(pubs, frames):  # each camera once, then answer many queries
+            while pub.get_subscription_count() == 0:
+                time.sleep(0.01)
+            pub.publish(create_cloud(scene.clouds[frame], frame_id=frame, stamp=now))
+            time.sleep(0.3)
+        round_trip, server = [], []
+        for k in range(repeats + 1):
+            t0 = time.perf_counter()
+            future = client.call_async(DetectAffordance.Request(query="grasp it by the handle"))
+            while not future.done():
+                time.sleep(0.001)
+            reply = future.result()
+            if not reply.success:
+                raise SystemExit(f"detect_affordance failed in the benchmark: {reply.message}")
+            if k:  # the first call warms up
+                round_trip.append((time.perf_counter() - t0) * 1e3)
+                server.append(next(t.ms for t in reply.timings if t.stage == "total"))
+    finally:
+        executor.shutdown(timeout_sec=5)
+        node.destroy_node()
+        client_node.destroy_node()
+        context.try_shutdown()
+    return float(np.median(round_trip)), float(np.median(server)), model
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--service-repeats", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
 
@@ -160,6 +230,13 @@ def main() -> None:
         f"{p_naive:.3f} / {r_naive:.3f}"
     )
     print(f"speedup (median): {speedup:.2f}x")
+    service_ms, server_ms = None, None
+    if args.service_repeats > 0:
+        service_ms, server_ms, model = service_latency(scene, args.service_repeats)
+        print(
+            f"detect_affordance ({model}): query to reply {service_ms:.1f} ms median, of which "
+            f"{server_ms:.1f} ms in the node (perception + set_scene + query)"
+        )
     print(
         json.dumps(
             {
@@ -174,7 +251,8 @@ def main() -> None:
                 "naive_precision": round(p_naive, 3),
                 "naive_recall": round(r_naive, 3),
                 "points": n_points,
-                "service_ms": None,
+                "service_ms": None if service_ms is None else round(service_ms, 1),
+                "service_node_ms": None if server_ms is None else round(server_ms, 1),
             }
         )
     )
