@@ -50,3 +50,20 @@ def _spin_until(
 def spin_until() -> Callable[..., bool]:
     """``spin_until(executor, predicate, timeout_s=10)``: spin until the predicate holds."""
     return _spin_until
+
+
+def _wait_until(
+    predicate: Callable[[], bool], timeout_s: float = 30.0, step_s: float = 0.02
+) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(step_s)
+    return predicate()
+
+
+@pytest.fixture
+def wait_until() -> Callable[..., bool]:
+    """``wait_until(predicate, timeout_s=30)``: poll (while an executor spins in a thread)."""
+    return _wait_until

@@ -19,7 +19,6 @@ import numpy as np
 import rclpy
 from geometry_msgs.msg import Point
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import PointCloud2
@@ -34,6 +33,7 @@ from voxafford_core.perception.sync import ApproximateTimeSync
 from voxafford_interfaces.msg import StageTiming
 from voxafford_interfaces.srv import DetectAffordance
 from voxafford_ros.parameters import declare_config
+from voxafford_ros.runner import run_node
 
 
 @dataclass
@@ -272,23 +272,7 @@ class AffordanceNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        try:
-            node = AffordanceNode()
-        except (ValueError, OSError) as exc:  # bad parameters, calibration or checkpoint
-            rclpy.logging.get_logger("affordance_node").fatal(str(exc))
-            raise SystemExit(1) from None
-        executor = MultiThreadedExecutor(num_threads=3)
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(AffordanceNode, "affordance_node", threads=3, args=args)
 
 
 if __name__ == "__main__":

@@ -13,8 +13,6 @@ from __future__ import annotations
 import threading
 import time
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.serialization import deserialize_message
@@ -23,6 +21,7 @@ from rosgraph_msgs.msg import Clock
 from msg_adapters.time import ns_to_stamp
 from voxafford_ros.bag_io import BagPlayConfig, BagReader, message_class, replay_delay_s
 from voxafford_ros.parameters import declare_config
+from voxafford_ros.runner import run_node
 
 
 class BagPlayer(Node):
@@ -104,31 +103,18 @@ class BagPlayer(Node):
                 publisher.publish(message.data)
             self.published += 1
 
-    def stop(self) -> None:
+    def done(self) -> bool:
+        return self.finished.is_set()
+
+    def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5.0)
         self.reader.close()
+        self.get_logger().info(f"done: {self.published} messages published")
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        try:
-            node = BagPlayer()
-        except (ValueError, OSError) as exc:  # bad parameters or bag path: say so, exit 1
-            rclpy.logging.get_logger("bag_play").fatal(str(exc))
-            raise SystemExit(1) from None
-        while rclpy.ok() and not node.finished.is_set():
-            rclpy.spin_once(node, timeout_sec=0.1)
-        node.get_logger().info(f"done: {node.published} messages published")
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.stop()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(BagPlayer, "bag_play", args=args)
 
 
 if __name__ == "__main__":

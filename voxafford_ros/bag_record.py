@@ -13,13 +13,12 @@ from __future__ import annotations
 import datetime
 import time
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from voxafford_ros.bag_io import BagRecordConfig, BagWriter, message_class
 from voxafford_ros.parameters import declare_config
+from voxafford_ros.runner import run_node
 
 
 class BagRecorder(Node):
@@ -84,6 +83,9 @@ class BagRecorder(Node):
     def _write(self, topic: str, data: bytes) -> None:
         self.writer.write(topic, self.get_clock().now().nanoseconds, data)
 
+    def done(self) -> bool:
+        return self.finished
+
     def close(self) -> None:
         self.writer.close()
         counts = ", ".join(f"{t}: {n}" for t, n in sorted(self.writer.counts.items()))
@@ -91,23 +93,7 @@ class BagRecorder(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        try:
-            node = BagRecorder()
-        except (ValueError, OSError) as exc:  # bad parameters or bag path: say so, exit 1
-            rclpy.logging.get_logger("bag_record").fatal(str(exc))
-            raise SystemExit(1) from None
-        while rclpy.ok() and not node.finished:
-            rclpy.spin_once(node, timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(BagRecorder, "bag_record", args=args)
 
 
 if __name__ == "__main__":

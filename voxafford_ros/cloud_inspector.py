@@ -13,8 +13,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import PointCloud2
@@ -23,6 +21,7 @@ from std_msgs.msg import String
 from msg_adapters.point_cloud2 import cloud_to_xyz, field_names
 from voxafford_core.config import check_positive, param
 from voxafford_ros.parameters import declare_config
+from voxafford_ros.runner import run_node
 
 
 @dataclass
@@ -93,17 +92,7 @@ class CloudInspector(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = CloudInspector()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(CloudInspector, "cloud_inspector", args=args)
 
 
 if __name__ == "__main__":

@@ -16,10 +16,8 @@ import threading
 import time
 from dataclasses import dataclass
 
-import rclpy
 from geometry_msgs.msg import Point, PoseStamped
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header, String
@@ -34,6 +32,7 @@ from voxafford_interfaces.msg import StageTiming
 from voxafford_interfaces.srv import DetectAffordance, Pick
 from voxafford_ros.parameters import declare_config
 from voxafford_ros.ros_arm import RosArm, RosArmConfig
+from voxafford_ros.runner import run_node
 
 
 @dataclass
@@ -206,23 +205,7 @@ class GraspNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        try:
-            node = GraspNode()
-        except (ValueError, OSError) as exc:
-            rclpy.logging.get_logger("grasp_node").fatal(str(exc))
-            raise SystemExit(1) from None
-        executor = MultiThreadedExecutor(num_threads=3)
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(GraspNode, "grasp_node", threads=3, args=args)
 
 
 if __name__ == "__main__":

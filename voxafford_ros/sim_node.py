@@ -26,9 +26,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, JointState, PointCloud2
@@ -47,6 +45,7 @@ from voxafford_core.config import check_choice, check_positive, check_range, par
 from voxafford_core.grasping.trajectory import JointTrajectoryData, TrajectoryLimitError
 from voxafford_interfaces.srv import ResetScene
 from voxafford_ros.parameters import declare_config
+from voxafford_ros.runner import run_node
 
 FINGER_NAMES = ("panda_finger_joint1", "panda_finger_joint2")
 
@@ -348,24 +347,7 @@ class SimNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        try:
-            node = SimNode()
-        except (ValueError, OSError, RuntimeError) as exc:
-            rclpy.logging.get_logger("sim_node").fatal(str(exc))
-            raise SystemExit(1) from None
-        executor = MultiThreadedExecutor(num_threads=2)
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(SimNode, "sim_node", threads=2, args=args)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -22,15 +21,6 @@ from msg_adapters.point_cloud2 import create_cloud
 from voxafford_interfaces.srv import DetectAffordance, Pick
 from voxafford_ros.grasp_node import GraspNode
 from voxafford_ros.sim_node import SimNode
-
-
-def wait(predicate, timeout=30.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return predicate()
 
 
 @pytest.fixture
@@ -91,12 +81,12 @@ def loop(ros_context, tmp_path):
 
 
 @pytest.mark.slow
-def test_pick_the_mug_by_its_handle(loop) -> None:
+def test_pick_the_mug_by_its_handle(loop, wait_until) -> None:
     oracle, requests, truth = loop
     client = oracle.create_client(Pick, "/grasp_node/pick")
     assert client.wait_for_service(timeout_sec=20)
     future = client.call_async(Pick.Request(query="grasp the mug by its handle"))
-    assert wait(future.done, timeout=400), "no answer from /grasp_node/pick"
+    assert wait_until(future.done, timeout_s=400), "no answer from /grasp_node/pick"
     reply = future.result()
     assert reply.success, reply.message
     assert requests == ["grasp the mug by its handle"]

@@ -28,6 +28,7 @@ def test_bag_drives_the_node_as_live_cameras(ros_context, spin_until, tmp_path) 
         "preset:=tiny",
         f"perception.calibration_file:={DATA / 'cameras.yaml'}",
         "use_sim_time:=true",  # the bag's /clock: its clouds are as fresh as when recorded
+        "perception.max_cloud_age_s:=1.5",  # the bag's cameras ran at 2 Hz
     )
     client_node = rclpy.create_node("detect_client", context=ros_context)
     executor = SingleThreadedExecutor(context=ros_context)
@@ -46,12 +47,12 @@ def test_bag_drives_the_node_as_live_cameras(ros_context, spin_until, tmp_path) 
             future = client.call_async(DetectAffordance.Request(query="grasp it by the handle"))
             assert spin_until(executor, future.done, timeout_s=60.0)
             reply = future.result()
-            if reply.success:
-                break
+            if reply.success and "stale" not in reply.message:
+                break  # all three cameras were used
             time.sleep(0.5)  # the first clouds and /clock may still be on their way
         assert reply is not None and reply.success, reply.message if reply else "no reply"
         xyz = cloud_to_xyz(reply.cloud)
-        assert reply.cloud.width == len(xyz) > 100
+        assert reply.cloud.width == len(xyz) > 100, reply.message
         # The target is the mug: a hand-sized cluster where the simulator places objects.
         extent = xyz.max(axis=0) - xyz.min(axis=0)
         assert np.all(extent < 0.2) and 0.05 < extent[2] < 0.15

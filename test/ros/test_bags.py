@@ -83,7 +83,7 @@ def test_record_then_play(ros_context, spin_until, tmp_path, storage: str) -> No
     executor.add_node(player)
     assert spin_until(executor, player.finished.is_set, timeout_s=30.0)
     spin_until(executor, lambda: False, timeout_s=0.3)  # drain what is in flight
-    player.stop()
+    player.close()
     assert player.published == total
     assert len(received) >= 0.8 * len(recorded) and len(joints) >= 4
     np.testing.assert_array_equal(cloud_to_xyz(received[0]), cloud_to_xyz(first))
@@ -126,7 +126,7 @@ def test_loop_and_offset(ros_context, spin_until, tmp_path) -> None:
     )
     executor.add_node(player)
     assert spin_until(executor, lambda: len(got) >= 12, timeout_s=20.0)
-    player.stop()
+    player.close()
     # The offset skips messages 0-4; the loop starts again at message 5.
     assert min(got) == 5.0
     assert got[:5] == [5.0, 6.0, 7.0, 8.0, 9.0] and got[5:10] == [5.0, 6.0, 7.0, 8.0, 9.0]

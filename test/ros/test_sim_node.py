@@ -25,15 +25,6 @@ from voxafford_ros.sim_node import SimNode
 ARM = tuple(f"panda_joint{i}" for i in range(1, 8))
 
 
-def wait(predicate, timeout=30.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.02)
-    return predicate()
-
-
 @pytest.fixture
 def sim(ros_context, tmp_path):
     import rclpy
@@ -82,9 +73,9 @@ def q_now(got) -> np.ndarray:
     return joint_state_to_arrays(got["joints"][-1], ARM).positions
 
 
-def test_cameras_calibration_and_state(sim, tmp_path) -> None:
+def test_cameras_calibration_and_state(sim, tmp_path, wait_until) -> None:
     _, _, got = sim
-    assert wait(lambda: got["clouds"] and got["info"] and got["joints"] and got["truth"])
+    assert wait_until(lambda: got["clouds"] and got["info"] and got["joints"] and got["truth"])
     cloud = got["clouds"][-1]
     assert (cloud.height, cloud.width) == (144, 160)
     assert cloud.header.frame_id == "camera_1_optical_frame"
@@ -101,36 +92,36 @@ def test_cameras_calibration_and_state(sim, tmp_path) -> None:
     assert truth["object"] == "mug" and not truth["held"] and not truth["lifted"]
 
 
-def test_reset_scene(sim) -> None:
+def test_reset_scene(sim, wait_until) -> None:
     _, probe, got = sim
     client = probe.create_client(ResetScene, "/sim_node/reset_scene")
     assert client.wait_for_service(timeout_sec=10)
     future = client.call_async(
         ResetScene.Request(object="pan", use_pose=True, x=0.5, y=0.05, yaw=3.0)
     )
-    assert wait(future.done)
+    assert wait_until(future.done)
     assert future.result().success, future.result().message
     assert abs(future.result().object_pose.position.x - 0.5) < 0.05
-    assert wait(lambda: got["truth"] and got["truth"][-1]["object"] == "pan")
+    assert wait_until(lambda: got["truth"] and got["truth"][-1]["object"] == "pan")
     future = client.call_async(ResetScene.Request(object="spaceship"))
-    assert wait(future.done)
+    assert wait_until(future.done)
     assert not future.result().success and "unknown object" in future.result().message
 
 
-def test_trajectory_and_gripper(sim) -> None:
+def test_trajectory_and_gripper(sim, wait_until) -> None:
     _, probe, got = sim
     traj_pub = probe.create_publisher(
         JointTrajectory, "/joint_trajectory_controller/joint_trajectory", 10
     )
     grip_pub = probe.create_publisher(Float64, "/gripper/command", 10)
-    assert wait(lambda: got["joints"] and traj_pub.get_subscription_count() > 0)
+    assert wait_until(lambda: got["joints"] and traj_pub.get_subscription_count() > 0)
     start = q_now(got)
     goal = start + np.array([0.2, -0.1, 0.0, 0.1, 0.0, 0.1, 0.2])
     traj = plan_segment(start, goal, TrajectoryConfig())
     traj_pub.publish(arrays_to_joint_trajectory(ARM, traj.times, traj.positions, traj.velocities))
-    assert wait(lambda: got["results"], 60)
+    assert wait_until(lambda: got["results"], 60)
     assert got["results"][-1]["success"], got["results"][-1]
-    assert wait(lambda: np.abs(q_now(got) - goal).max() < 0.01, 10)
+    assert wait_until(lambda: np.abs(q_now(got) - goal).max() < 0.01, 10)
 
     # Over the velocity limit: refused before any motion.
     here = q_now(got)
@@ -140,11 +131,11 @@ def test_trajectory_and_gripper(sim) -> None:
     traj_pub.publish(
         arrays_to_joint_trajectory(ARM, times, np.stack([here, jump]), np.zeros((2, 7)))
     )
-    assert wait(lambda: len(got["results"]) >= 2, 30)
+    assert wait_until(lambda: len(got["results"]) >= 2, 30)
     assert not got["results"][-1]["success"]
     assert "nothing was sent" in got["results"][-1]["message"]
     time.sleep(0.3)
     assert np.abs(q_now(got) - here).max() < 0.01
 
     grip_pub.publish(Float64(data=0.02))
-    assert wait(lambda: abs(got["truth"][-1]["gripper_width"] - 0.02) < 0.002, 30)
+    assert wait_until(lambda: abs(got["truth"][-1]["gripper_width"] - 0.02) < 0.002, 30)

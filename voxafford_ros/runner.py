@@ -1,0 +1,43 @@
+"""The ``main()`` every node shares (the Jazzy pattern of ros2/examples).
+
+``rclpy.init`` -> build the node (a configuration error ends the process with a fatal log and
+exit code 1, not a traceback) -> spin (multi-threaded when the node has callback groups that
+must run in parallel) until Ctrl-C, an external shutdown, or the node's ``done()`` -> the
+node's ``close()`` -> ``destroy_node`` -> ``try_shutdown``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+
+
+def run_node(factory: Callable[[], Node], name: str, *, threads: int = 1, args=None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = factory()
+        except (ValueError, OSError, RuntimeError) as exc:  # parameters, files, checkpoints
+            rclpy.logging.get_logger(name).fatal(str(exc))
+            raise SystemExit(1) from None
+        executor = MultiThreadedExecutor(num_threads=threads)
+        executor.add_node(node)
+        done = getattr(node, "done", None)
+        if done is None:
+            executor.spin()
+        else:
+            while rclpy.ok() and not done():
+                executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
