@@ -75,14 +75,16 @@ class AffordanceNode(Node):
 
         sensors = MutuallyExclusiveCallbackGroup()
         requests = MutuallyExclusiveCallbackGroup()
-        for i, topic in enumerate(topics):
-            self.create_subscription(
-                PointCloud2,
-                topic,
-                lambda msg, i=i: self._on_cloud(i, msg),
-                qos_profile_sensor_data,
-                callback_group=sensors,
-            )
+        self._synchronizer = self._make_message_filters(topics, sensors)
+        if self._synchronizer is None:  # message_filters is not installed: the project's own
+            for i, topic in enumerate(topics):
+                self.create_subscription(
+                    PointCloud2,
+                    topic,
+                    lambda msg, i=i: self._on_cloud(i, msg),
+                    qos_profile_sensor_data,
+                    callback_group=sensors,
+                )
         self.create_service(
             DetectAffordance, "~/detect_affordance", self._on_detect, callback_group=requests
         )
@@ -106,7 +108,31 @@ class AffordanceNode(Node):
         self._tf_listener = TransformListener(buffer, self)
         return buffer
 
-    def _on_cloud(self, i: int, msg: PointCloud2) -> None:
+    def _make_message_filters(self, topics, group):
+        """message_filters' ApproximateTimeSynchronizer where it is installed (a ROS install),
+        else None. Each camera's newest cloud still goes to ``self.sync`` for the stale checks."""
+        try:
+            import message_filters
+        except ImportError:
+            return None
+        subscribers = []
+        for i, topic in enumerate(topics):
+            sub = message_filters.Subscriber(
+                self, PointCloud2, topic, qos_profile=qos_profile_sensor_data, callback_group=group
+            )
+            sub.registerCallback(lambda msg, i=i: self._on_cloud(i, msg, match=False))
+            subscribers.append(sub)
+        perception = self.detector_config.perception
+        synchronizer = message_filters.ApproximateTimeSynchronizer(
+            subscribers, perception.sync_queue_size, perception.sync_slop_s
+        )
+        synchronizer.registerCallback(self._on_synchronised)
+        return synchronizer
+
+    def _on_synchronised(self, *msgs: PointCloud2) -> None:
+        self.sync.record_set([stamp_to_ns(m.header.stamp) for m in msgs], msgs)
+
+    def _on_cloud(self, i: int, msg: PointCloud2, match: bool = True) -> None:
         try:
             cloud_to_xyz(msg)  # validates the layout; the view is made again at request time
         except ValueError as exc:
@@ -115,7 +141,7 @@ class AffordanceNode(Node):
                 throttle_duration_sec=5.0,
             )
             return
-        self.sync.add(i, stamp_to_ns(msg.header.stamp), msg)
+        self.sync.add(i, stamp_to_ns(msg.header.stamp), msg, match=match)
 
     def _transforms(self, frames: list[str]) -> dict[str, np.ndarray] | None:
         if self._tf is None:

@@ -84,9 +84,16 @@ class ApproximateTimeSync:
         self._last_set: tuple[tuple[int, ...], tuple[Any, ...]] | None = None
         self._lock = threading.Lock()
 
-    def add(self, i: int, stamp_ns: int, item: Any) -> tuple[Any, ...] | None:
+    def add(
+        self, i: int, stamp_ns: int, item: Any, *, match: bool = True
+    ) -> tuple[Any, ...] | None:
         """Queue ``item`` of input ``i``; return a synchronised set (one item per input, in input
-        order) if this arrival completes one, else None."""
+        order) if this arrival completes one, else None.
+
+        With ``match=False`` only the input's newest item is remembered (for :meth:`latest` and
+        the stale checks), for when another synchroniser (message_filters) forms the sets and
+        reports them with :meth:`record_set`.
+        """
         if isinstance(i, bool) or not isinstance(i, int) or not 0 <= i < self.n_inputs:
             raise ValueError(f"input index must be in [0, {self.n_inputs - 1}], got {i!r}")
         stamp = int(stamp_ns)
@@ -94,6 +101,8 @@ class ApproximateTimeSync:
             newest = self._newest[i]
             if newest is None or stamp >= newest[0]:
                 self._newest[i] = (stamp, item)
+            if not match:
+                return None
             queue = self._queues[i]
             queue[stamp] = item
             while len(queue) > self.queue_size:
@@ -117,6 +126,13 @@ class ApproximateTimeSync:
                     self._last_set = (tuple(stamps), items)
                     return items
             return None
+
+    def record_set(self, stamps_ns: Sequence[int], items: Sequence[Any]) -> None:
+        """Remember a set synchronised elsewhere (one stamp and item per input, in input order)."""
+        if len(stamps_ns) != self.n_inputs or len(items) != self.n_inputs:
+            raise ValueError(f"a synchronised set has {self.n_inputs} items, got {len(items)}")
+        with self._lock:
+            self._last_set = (tuple(int(s) for s in stamps_ns), tuple(items))
 
     def stale_inputs(self, now_ns: int) -> list[int]:
         """Indices of inputs whose newest item is older than ``max_age_s`` at ``now_ns``, or that

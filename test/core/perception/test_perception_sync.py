@@ -89,3 +89,20 @@ def test_invalid_arguments() -> None:
     sync = ApproximateTimeSync(2, 0.05, 10)
     with pytest.raises(ValueError, match=r"input index must be in \[0, 1\]"):
         sync.add(2, 0, "x")
+
+
+def test_sets_formed_elsewhere_and_newest_only_tracking() -> None:
+    from voxafford_core.perception.sync import ApproximateTimeSync
+
+    sync = ApproximateTimeSync(2, 0.05, 5, max_age_s=1.0, names=["a", "b"])
+    assert sync.add(0, 1_000_000_000, "a0", match=False) is None
+    assert sync.add(1, 1_010_000_000, "b0", match=False) is None  # no matching of its own
+    latest = sync.latest(1_100_000_000)
+    assert latest.items == {0: "a0", 1: "b0"} and not latest.synchronised
+    sync.record_set([1_000_000_000, 1_010_000_000], ["a0", "b0"])
+    latest = sync.latest(1_100_000_000)
+    assert latest.synchronised and latest.items == {0: "a0", 1: "b0"}
+    import pytest
+
+    with pytest.raises(ValueError, match="has 2 items"):
+        sync.record_set([1], ["a0"])
