@@ -5,21 +5,22 @@ Categories (the paper's Table "Real robot success rates"): ``mug`` (cup with han
 a triangle mesh whose faces carry part labels, plus convex collision pieces, in an object
 frame whose origin is the centre of its footprint on the table (z up, resting at z = 0).
 
-Meshes come from ``voxafford_core.data.shapes.make_shape`` when that module exists
-(``mesh_source="shapes"`` or ``"auto"``) or from the small procedural builders here
-(``"builtin"``). The graspable part of each category (:data:`AFFORDANCE_PARTS`) gives the
-ground-truth affordance region used to test picks before a model is trained.
+Meshes come from ``voxafford_core.data.shapes.make_shape``, the same parametric shapes the
+training data is made of (scaled down where the Panda's 8 cm stroke needs it). The graspable
+part of each category (:data:`AFFORDANCE_PARTS`) gives the ground-truth affordance region used
+to test picks without a model.
 """
 
 from __future__ import annotations
 
-import itertools
 import os
 import uuid
 from dataclasses import dataclass, field
 
 import numpy as np
 import pybullet as p
+
+from voxafford_core.data.shapes import make_shape
 
 CATEGORIES: tuple[str, ...] = ("mug", "cup", "fruit", "ladle", "pan")
 
@@ -74,202 +75,7 @@ class SimMesh:
         return pts, self.face_parts[f]
 
 
-# --- procedural builders -------------------------------------------------------------------
-
-
-def _prism(bottom: np.ndarray, top: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Convex prism between two convex rings ``(n, 3)`` (same winding): vertices and faces."""
-    n = len(bottom)
-    verts = np.vstack([bottom, top])
-    faces = []
-    for i in range(n):
-        j = (i + 1) % n
-        faces += [(i, j, n + j), (i, n + j, n + i)]
-    for i in range(1, n - 1):
-        faces += [(0, i + 1, i), (n, n + i, n + i + 1)]
-    return verts, np.asarray(faces, dtype=np.int64)
-
-
-def _ring(radius: float, z: float, n: int, a0: float = 0.0) -> np.ndarray:
-    a = a0 + np.arange(n) * 2 * np.pi / n
-    return np.stack([radius * np.cos(a), radius * np.sin(a), np.full(n, z)], axis=1)
-
-
-class _Builder:
-    def __init__(self, category: str) -> None:
-        self.category = category
-        self.parts: list[str] = []
-        self.pieces: list[tuple[np.ndarray, np.ndarray, int]] = []
-
-    def add(self, part: str, verts: np.ndarray, faces: np.ndarray) -> None:
-        # Wind every triangle outwards (pieces are convex) so renderers that cull back faces
-        # still see the surface.
-        tri = verts[faces]
-        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        outward = np.einsum("ij,ij->i", normal, tri.mean(axis=1) - verts.mean(axis=0)) >= 0
-        faces = np.where(outward[:, None], faces, faces[:, ::-1])
-        if part not in self.parts:
-            self.parts.append(part)
-        self.pieces.append((verts, faces, self.parts.index(part)))
-
-    def box(self, part: str, corners: np.ndarray) -> None:
-        """Convex hexahedron from 8 corners: bottom ring (4) then top ring (4)."""
-        self.add(part, *_prism(corners[:4], corners[4:]))
-
-    def shell(
-        self,
-        part: str,
-        r_bottom: float,
-        r_top: float,
-        z0: float,
-        z1: float,
-        wall: float,
-        segments: int = 16,
-    ) -> None:
-        """An open cylindrical (or conical) wall from convex annular sectors."""
-        for k in range(segments):
-            a0, a1 = 2 * np.pi * k / segments, 2 * np.pi * (k + 1) / segments
-            corners = []
-            for z, r in ((z0, r_bottom), (z1, r_top)):
-                for rr, a in ((r - wall, a0), (r, a0), (r, a1), (r - wall, a1)):
-                    corners.append((rr * np.cos(a), rr * np.sin(a), z))
-            self.box(part, np.asarray(corners))
-
-    def disc(self, part: str, radius: float, z0: float, z1: float, segments: int = 16) -> None:
-        self.add(part, *_prism(_ring(radius, z0, segments), _ring(radius, z1, segments)))
-
-    def bar(
-        self, part: str, start: np.ndarray, end: np.ndarray, width: float, thickness: float
-    ) -> None:
-        """A straight bar of rectangular section; ``width`` horizontal, ``thickness`` vertical."""
-        axis = end - start
-        axis = axis / np.linalg.norm(axis)
-        side = np.cross([0.0, 0.0, 1.0], axis)
-        side /= np.linalg.norm(side)
-        up = np.cross(axis, side)
-        ring = [(-1, -1), (1, -1), (1, 1), (-1, 1)]
-        corners = [start + s * width / 2 * side + u * thickness / 2 * up for s, u in ring]
-        corners += [end + s * width / 2 * side + u * thickness / 2 * up for s, u in ring]
-        self.box(part, np.asarray(corners))
-
-    def build(self) -> SimMesh:
-        verts, faces, parts, pieces, piece_faces = [], [], [], [], []
-        offset = 0
-        for v, f, part in self.pieces:
-            verts.append(v)
-            faces.append(f + offset)
-            parts.append(np.full(len(f), part))
-            pieces.append(v)
-            piece_faces.append(f)
-            offset += len(v)
-        return SimMesh(
-            self.category,
-            np.vstack(verts),
-            np.vstack(faces),
-            np.concatenate(parts),
-            list(self.parts),
-            pieces,
-            piece_faces,
-        )
-
-
-def _mug(rng: np.random.Generator, handle: bool = True) -> SimMesh:
-    b = _Builder("mug" if handle else "cup")
-    if handle:
-        r, h = rng.uniform(0.036, 0.042), rng.uniform(0.085, 0.10)
-        r_top = r
-    else:
-        r, h = rng.uniform(0.025, 0.028), rng.uniform(0.09, 0.11)
-        r_top = r + rng.uniform(0.0, 0.004)
-    wall = 0.005
-    b.disc("bottom", r, 0.0, 0.008)
-    b.shell("body", r, r_top, 0.008, h, wall)
-    if handle:
-        # A loop in the x-z plane whose ends sink into the wall.
-        zc, rl = h * rng.uniform(0.5, 0.58), rng.uniform(0.028, 0.034)
-        w, t = rng.uniform(0.012, 0.016), 0.011
-        xc = r - 0.006
-        angles = np.radians(np.linspace(-85, 85, 8))
-        for a0, a1 in itertools.pairwise(angles):
-            corners = []
-            for a in (a0, a1):
-                for rr in (rl - t / 2, rl + t / 2):
-                    for y in (-w / 2, w / 2):
-                        corners.append((xc + rr * np.cos(a), y, zc + rr * np.sin(a)))
-            c = np.asarray(corners)
-            # order: bottom ring = the 4 corners at a0, top ring = at a1 (same winding)
-            order = [0, 1, 3, 2, 4, 5, 7, 6]
-            b.box("handle", c[order])
-    return b.build()
-
-
-def _fruit(rng: np.random.Generator) -> SimMesh:
-    b = _Builder("fruit")
-    a, c = rng.uniform(0.026, 0.032), rng.uniform(0.025, 0.034)
-    aspect = rng.uniform(0.9, 1.1)
-    rings, n = 10, 18
-    flat = -0.8 * c  # flattened bottom so the fruit does not roll off
-    levels = np.linspace(-np.pi / 2, np.pi / 2, rings + 1)[1:-1]
-    verts = [(0.0, 0.0, flat)]
-    for lat in levels:
-        z = max(c * np.sin(lat), flat)
-        ring = _ring(a * np.cos(lat), z, n)
-        ring[:, 1] *= aspect
-        verts += [tuple(v) for v in ring]
-    verts.append((0.0, 0.0, c))
-    v = np.asarray(verts)
-    v[:, 2] -= flat
-    faces = []
-    for i in range(n):
-        faces.append((0, 1 + (i + 1) % n, 1 + i))
-    for r in range(rings - 2):
-        base = 1 + r * n
-        for i in range(n):
-            j = (i + 1) % n
-            faces += [(base + i, base + j, base + n + j), (base + i, base + n + j, base + n + i)]
-    top, last = len(v) - 1, 1 + (rings - 2) * n
-    for i in range(n):
-        faces.append((last + i, last + (i + 1) % n, top))
-    b.add("body", v, np.asarray(faces, dtype=np.int64))
-    return b.build()
-
-
-def _ladle(rng: np.random.Generator) -> SimMesh:
-    b = _Builder("ladle")
-    r, h = rng.uniform(0.035, 0.04), rng.uniform(0.03, 0.035)
-    b.disc("bowl", r * 0.8, 0.0, 0.005)
-    b.shell("bowl", r * 0.8, r, 0.005, h, 0.004)
-    length, rise = rng.uniform(0.18, 0.22), np.radians(rng.uniform(8.0, 14.0))
-    start = np.array([r - 0.006, 0.0, h - 0.006])
-    end = start + length * np.array([np.cos(rise), 0.0, np.sin(rise)])
-    b.bar("handle", start, end, rng.uniform(0.014, 0.018), 0.008)
-    return b.build()
-
-
-def _pan(rng: np.random.Generator) -> SimMesh:
-    b = _Builder("pan")
-    r, h = rng.uniform(0.08, 0.09), rng.uniform(0.035, 0.045)
-    b.disc("body", r * 0.92, 0.0, 0.005)
-    b.shell("body", r * 0.92, r, 0.005, h, 0.004, segments=20)
-    length, rise = rng.uniform(0.13, 0.16), np.radians(rng.uniform(5.0, 12.0))
-    start = np.array([r - 0.006, 0.0, h - 0.008])
-    end = start + length * np.array([np.cos(rise), 0.0, np.sin(rise)])
-    b.bar("handle", start, end, rng.uniform(0.02, 0.024), 0.012)
-    return b.build()
-
-
-_BUILDERS = {
-    "mug": lambda rng: _mug(rng, True),
-    "cup": lambda rng: _mug(rng, False),
-    "fruit": _fruit,
-    "ladle": _ladle,
-    "pan": _pan,
-}
-
-
-# Largest horizontal extent (m) of objects the Panda grasps across their whole body; bigger
-# instances are scaled down (a fruit or a tumbler wider than the 0.08 m stroke, less the
-# margin and sensor noise, cannot be grasped at all).
+# Largest footprint (m) that still fits between the Panda's fingers with a margin.
 MAX_EXTENT: dict[str, float] = {"fruit": 0.062, "cup": 0.064}
 
 
@@ -286,30 +92,11 @@ def _fit_stroke(mesh: SimMesh) -> SimMesh:
     return mesh
 
 
-def _shapes_module():
-    try:
-        from voxafford_core.data import shapes  # type: ignore[attr-defined]
-    except ImportError:
-        return None
-    return shapes if hasattr(shapes, "make_shape") else None
-
-
-def make_object_mesh(category: str, rng: np.random.Generator, source: str = "auto") -> SimMesh:
-    """A mesh of ``category`` in its resting object frame.
-
-    ``source``: ``"builtin"`` (the builders here), ``"shapes"``
-    (``voxafford_core.data.shapes.make_shape``) or ``"auto"`` (shapes when available).
-    """
+def make_object_mesh(category: str, rng: np.random.Generator) -> SimMesh:
+    """A random ``category`` object (``voxafford_core.data.shapes``) in its resting frame."""
     if category not in CATEGORIES:
         raise ValueError(f"unknown object {category!r}; choose one of {list(CATEGORIES)}")
-    if source not in ("auto", "builtin", "shapes"):
-        raise ValueError(f"mesh source must be 'auto', 'builtin' or 'shapes', got {source!r}")
-    shapes = _shapes_module() if source != "builtin" else None
-    if source == "shapes" and shapes is None:
-        raise ValueError("mesh source 'shapes' needs voxafford_core.data.shapes.make_shape")
-    if shapes is None:
-        return _fit_stroke(_BUILDERS[category](rng))
-    part = shapes.make_shape(category, rng)
+    part = make_shape(category, rng)
     mesh = SimMesh(
         category,
         np.asarray(part.vertices, dtype=np.float64),

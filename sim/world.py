@@ -43,7 +43,6 @@ class SimWorldConfig:
     )
     real_time: bool = param(False, description="Sleep so that simulated time follows wall time")
     renderer: str = param("auto", description="'egl', 'tiny' or 'auto' (EGL where it loads)")
-    mesh_source: str = param("auto", description="Object meshes: 'auto', 'builtin' or 'shapes'")
     object_x_range: tuple[float, ...] = param(
         (0.45, 0.60), description="Object x range in the base frame (m)"
     )
@@ -62,9 +61,6 @@ class SimWorldConfig:
         check_range("SimWorldConfig", "time_step", self.time_step, 1e-4, 0.05)
         check_range("SimWorldConfig", "solver_iterations", self.solver_iterations, 1, 10_000)
         check_choice("SimWorldConfig", "renderer", self.renderer, ("auto", "egl", "tiny"))
-        check_choice(
-            "SimWorldConfig", "mesh_source", self.mesh_source, ("auto", "builtin", "shapes")
-        )
         for name in ("object_x_range", "object_y_range"):
             r = getattr(self, name)
             if len(r) != 2 or r[0] > r[1]:
@@ -227,7 +223,7 @@ class SimWorld:
         if self.object is not None:
             p.removeBody(self.object.body_id, physicsClientId=self.client)
             self.object = None
-        mesh = make_object_mesh(category, rng, self.config.mesh_source)
+        mesh = make_object_mesh(category, rng)
         x, y, yaw = pose if pose is not None else self.sample_pose(category, rng)
         world = self.t_world_base @ np.array([x, y, 0.0, 1.0])
         world[2] = TABLE_TOP_Z + 0.002

@@ -34,7 +34,6 @@ def loop(ros_context, tmp_path):
             Parameter("real_time_factor", value=0.0),
             Parameter("calibration_file", value=str(tmp_path / "cameras.yaml")),
             Parameter("world.renderer", value="tiny"),
-            Parameter("world.mesh_source", value="builtin"),
             Parameter("seed", value=3),
         ],
     )

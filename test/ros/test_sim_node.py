@@ -36,7 +36,6 @@ def sim(ros_context, tmp_path):
             Parameter("real_time_factor", value=0.0),
             Parameter("calibration_file", value=str(tmp_path / "cameras.yaml")),
             Parameter("world.renderer", value="tiny"),
-            Parameter("world.mesh_source", value="builtin"),
         ],
     )
     probe = rclpy.create_node("sim_probe", context=ros_context)

@@ -52,7 +52,7 @@ def test_random_poses_are_seeded_and_in_the_workspace(world):
 
 
 def test_mug_handle_is_the_affordance_region():
-    mesh = make_object_mesh("mug", np.random.default_rng(0), "builtin")
+    mesh = make_object_mesh("mug", np.random.default_rng(0))
     handle = mesh.affordance_parts()
     assert [mesh.part_names[i] for i in handle] == ["handle"]
     pts, parts = mesh.sample_surface(2000, np.random.default_rng(0))
@@ -72,13 +72,13 @@ def test_invalid_configuration_and_object_names():
 def test_shapes_module_meshes_spawn_with_their_parts():
     shapes = pytest.importorskip("voxafford_core.data.shapes")
     for category in CATEGORIES:
-        mesh = make_object_mesh(category, np.random.default_rng(4), "shapes")
+        mesh = make_object_mesh(category, np.random.default_rng(4))
         assert list(mesh.part_names) == list(
             shapes.make_shape(category, np.random.default_rng(4)).part_names
         )
         assert mesh.vertices[:, 2].min() == pytest.approx(0.0, abs=1e-9)
         assert mesh.collision_pieces
-    w = SimWorld(small_world_config(mesh_source="shapes"))
+    w = SimWorld(small_world_config())
     try:
         w.reset_scene("mug", pose=(0.5, 0.0, 0.0), seed=2)
         names = [w.object.mesh.part_names[i] for i in w.object.mesh.affordance_parts()]
@@ -91,11 +91,8 @@ def test_shapes_module_meshes_spawn_with_their_parts():
 
 
 def test_fruit_and_cups_fit_the_gripper_stroke():
-    for source in ("builtin", "shapes"):
-        if source == "shapes":
-            pytest.importorskip("voxafford_core.data.shapes")
-        for seed in range(5):
-            for category in ("fruit", "cup"):
-                mesh = make_object_mesh(category, np.random.default_rng(seed), source)
-                extent = mesh.vertices[:, :2].max(axis=0) - mesh.vertices[:, :2].min(axis=0)
-                assert extent.max() <= 0.064 + 1e-9
+    for seed in range(5):
+        for category in ("fruit", "cup"):
+            mesh = make_object_mesh(category, np.random.default_rng(seed))
+            extent = mesh.vertices[:, :2].max(axis=0) - mesh.vertices[:, :2].min(axis=0)
+            assert extent.max() <= 0.064 + 1e-9
