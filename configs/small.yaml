@@ -1,0 +1,39 @@
+# The shipped `small` model: SmolLM2-135M-Instruct (first 8 layers, LoRA r=16) + small encoders,
+# trained on a shared 2-core CPU in under an hour. Data: python -m voxafford_core.data.generate
+#   --out /tmp/vtrain/data_seed1 --seed 1 --shapes-per-class 20 --val-fraction 0 --views-per-shape 2
+preset: small
+use_fusion: true
+llm_max_layers: 8        # speed knob: 30 layers cost ~4x more per step on this CPU
+num_points: 1024         # the predictor resamples any cloud to this many points (FPS)
+model_seed: 0
+data_dir: /tmp/vtrain/data_seed1
+output_dir: /tmp/vtrain/run_small
+seed: 0
+include_partial: true
+mixed_precision: "no"    # bf16 autocast was ~9x slower than fp32 on this CPU (no AVX512-BF16)
+log_every: 10
+save_every: 25
+stage0:
+  vqvae_steps: 60
+  vqvae_batch_size: 2
+  vqvae_lr: 0.002
+  pointbert_steps: 150
+  pointbert_batch_size: 16
+  pointbert_lr: 0.001
+stage1:
+  steps: 100
+  batch_size: 4
+  lr: 0.001
+  warmup_steps: 10
+  lambda_ce: 0.0
+  lambda_bce: 2.0
+  lambda_dice: 0.5
+stage2:
+  steps: 400
+  batch_size: 4
+  lr: 0.001
+  warmup_steps: 20
+  lambda_ce: 1.0
+  lambda_bce: 2.0
+  lambda_dice: 1.0
+  pos_weight: 1.0

@@ -1,0 +1,205 @@
+"""OpenAD-protocol evaluation: metrics on hand-computed cases, queries, the CLI and renders."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from voxafford_core.build import build_voxafford
+from voxafford_core.checkpoint import save_checkpoint
+from voxafford_core.data.affordances import AFFORDANCES, OPENAD_OPEN_NAMES
+from voxafford_core.data.generate import GeneratorConfig, generate
+from voxafford_core.evaluate import (
+    EvalCloud,
+    class_labels,
+    evaluate,
+    format_tables,
+    load_clouds,
+    load_queries,
+    main,
+    query_texts,
+)
+
+TAGGED = {a: f"<{a}>" for a in AFFORDANCES}
+
+
+class FakePredictor:
+    """Answers a tagged query ``<affordance>`` with a fixed score array per cloud."""
+
+    def __init__(self, answers):
+        self.answers = answers  # list (per cloud) of {affordance: (N,) scores}
+        self.calls = 0
+
+    def set_scene(self, points):
+        self.current = self.answers[self.calls]
+        self.n = len(points)
+        self.calls += 1
+
+    def query(self, texts):
+        return np.stack([self.current.get(t.strip("<>"), np.zeros(self.n)) for t in texts])
+
+
+def _queries():
+    return {a: [t] for a, t in TAGGED.items()}
+
+
+def test_class_labels_take_the_argmax_or_none():
+    scores = np.zeros((18, 4))
+    scores[0] = [0.9, 0.2, 0.1, 0.5]
+    scores[1] = [0.0, 0.3, 0.8, 0.6]
+    assert class_labels(scores).tolist() == [0, 18, 1, 1]
+    assert class_labels(scores, threshold=0.55).tolist() == [0, 18, 1, 1]
+    assert class_labels(scores, threshold=0.7).tolist() == [0, 18, 1, 18]
+
+
+def test_metrics_of_a_hand_computed_case():
+    cloud = EvalCloud(
+        "s",
+        "mug",
+        "",
+        np.zeros((4, 3), np.float32),
+        np.array([0, 0, 1, 18]),
+        {"grasp": np.array([1.0, 1.0, 0.0, 0.0]), "contain": np.array([0.0, 0.0, 1.0, 0.0])},
+    )
+    fake = FakePredictor(
+        [{"grasp": np.array([0.9, 0.2, 0.1, 0.0]), "contain": np.array([0.0, 0.0, 0.8, 0.6])}]
+    )
+    metrics, records = evaluate(fake, [cloud], split="open", queries=_queries(), progress=False)
+    # Class level: predicted [grasp, none, contain, contain], truth [grasp, grasp, contain, none].
+    # grasp IoU 1/2, acc 1/2; contain IoU 1/2, acc 1; the 16 absent classes count 0 (OpenAD).
+    assert metrics["class"]["mIoU"] == pytest.approx(100 * 1.0 / 18, abs=1e-3)
+    assert metrics["class"]["Acc"] == pytest.approx(100 * 2 / 3, abs=1e-3)
+    assert metrics["class"]["mAcc"] == pytest.approx(100 * 1.5 / 18, abs=1e-3)
+    # Instance: grasp tp1 fn1 (IoU .5, acc .75, prec 1, rec .5); contain tp1 fp1 (.5 .75 .5 1).
+    assert metrics["instance"] == pytest.approx(
+        {"mIoU": 50.0, "mAcc": 75.0, "mPrec": 75.0, "mRec": 75.0, "mAP50": 100.0}
+    )
+    assert sorted(r["affordance"] for r in records) == ["contain", "grasp"]
+    assert [round(r["iou"], 3) for r in records] == [0.5, 0.5]
+    table = format_tables(metrics, "t")
+    assert "| 50.00 | 75.00 | 75.00 | 75.00 | 100.00 |" in table
+
+
+def test_several_phrases_are_averaged():
+    cloud = EvalCloud(
+        "s",
+        "mug",
+        "",
+        np.zeros((2, 3), np.float32),
+        np.array([0, 18]),
+        {"grasp": np.array([1.0, 0.0])},
+    )
+    fake = FakePredictor([{"a": np.array([1.0, 0.0]), "b": np.array([0.0, 0.0])}])
+    queries = {"grasp": ["<a>", "<b>"]}
+    metrics, records = evaluate(fake, [cloud], split="closed", queries=queries, progress=False)
+    # Mean score 0.5 > 0.4 on the first point: an exact mask.
+    assert records[0]["scores"].tolist() == [0.5, 0.0]
+    assert metrics["instance"]["mIoU"] == pytest.approx(100.0)
+
+
+@pytest.fixture(scope="module")
+def heldout(tmp_path_factory):
+    out = tmp_path_factory.mktemp("heldout")
+    generate(
+        GeneratorConfig(
+            out=str(out),
+            seed=1000,
+            shapes_per_class=1,
+            val_fraction=1.0,
+            views_per_shape=1,
+            dense_points=4096,
+            categories=("mug", "knife", "door"),
+            progress=False,
+        )
+    )
+    return out
+
+
+def test_an_oracle_scores_100_on_generated_data(heldout):
+    for view in ("full", "partial"):
+        clouds = load_clouds(heldout, view)
+        assert len(clouds) == 3 and all(c.points.shape == (2048, 3) for c in clouds)
+        answers = [{a: np.where(s >= 0.5, s, 0.0) for a, s in c.masks.items()} for c in clouds]
+        metrics, records = evaluate(
+            FakePredictor(answers), clouds, split="open", queries=_queries(), progress=False
+        )
+        assert metrics["instance"] == pytest.approx({k: 100.0 for k in metrics["instance"]})
+        present = {int(x) for c in clouds for x in np.unique(c.labels)} - {18}
+        assert metrics["class"]["Acc"] == pytest.approx(100.0)
+        assert metrics["class"]["mIoU"] == pytest.approx(100.0 * len(present) / 18, abs=1e-3)
+        assert len(records) == sum(len(c.masks) for c in clouds)
+
+
+def test_a_subset_keeps_every_category_in_range(heldout):
+    clouds = load_clouds(heldout, "full", max_clouds=2)
+    assert [c.category for c in clouds] == ["mug", "door"]
+
+
+def test_open_set_queries_use_the_open_names_only():
+    open_texts = query_texts("mug", "open", {}, seed=0, index=3)
+    closed_texts = query_texts("mug", "closed", {}, seed=0, index=3)
+    assert len(open_texts) == len(closed_texts) == 18
+    for a, (o, c) in enumerate(zip(open_texts, closed_texts)):
+        assert OPENAD_OPEN_NAMES[a] in o[0].lower()
+        assert (
+            "handle" not in o[0] and "handle" not in c[0]
+        )  # no part names: they give the answer away
+    assert query_texts("mug", "open", {}, seed=0, index=3) == open_texts
+    assert query_texts("mug", "open", {"grasp": ["hold the {object}"]}, 0, 0)[0] == ["hold the mug"]
+    with pytest.raises(ValueError, match="split"):
+        query_texts("mug", "novel", {}, 0, 0)
+
+
+def test_queries_file(tmp_path):
+    path = tmp_path / "q.json"
+    path.write_text(json.dumps({"grab": "hold it", "pourable": ["tip it", "empty the {object}"]}))
+    assert load_queries(path) == {
+        "grasp": ["hold it"],
+        "pourable": ["tip it", "empty the {object}"],
+    }
+    path.write_text(json.dumps({"fly": "up"}))
+    with pytest.raises(ValueError, match="unknown affordance 'fly'"):
+        load_queries(path)
+    path.write_text(json.dumps({"grasp": []}))
+    with pytest.raises(ValueError, match="non-empty"):
+        load_queries(path)
+    assert load_queries(None) == {}
+
+
+def test_cli_writes_json_and_renders(heldout, tmp_path, capsys):
+    ckpt = save_checkpoint(build_voxafford("tiny"), tmp_path / "ckpt")
+    out = tmp_path / "res" / "metrics.json"
+    metrics = main(
+        [
+            "--checkpoint",
+            str(ckpt),
+            "--data",
+            str(heldout),
+            "--split",
+            "open",
+            "--view",
+            "full",
+            "--out",
+            str(out),
+            "--num-renders",
+            "2",
+        ]
+    )
+    saved = json.loads(out.read_text())
+    assert saved.keys() == {"class", "instance"} and saved == metrics
+    assert set(saved["class"]) == {"mIoU", "Acc", "mAcc"}
+    assert set(saved["instance"]) == {"mIoU", "mAcc", "mPrec", "mRec", "mAP50"}
+    assert all(0.0 <= v <= 100.0 for level in saved.values() for v in level.values())
+    png = tmp_path / "res" / "renders_open_full.png"
+    assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    printed = capsys.readouterr().out
+    assert "mIoU^i" in printed and json.loads(printed.strip().splitlines()[-1]) == saved
+
+
+def test_missing_data_says_how_to_make_it(tmp_path):
+    with pytest.raises(FileNotFoundError, match="generate"):
+        load_clouds(tmp_path, "full")
+    with pytest.raises(ValueError, match="view"):
+        load_clouds(tmp_path, "side")

@@ -1,0 +1,68 @@
+"""Batch order and the three stages' training items."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from voxafford_core.data.affordances import AFFORDANCES
+from voxafford_core.data.shapes import CATEGORIES
+from voxafford_core.training.data import (
+    batch_indices,
+    stage0_clouds,
+    stage1_items,
+    stage2_dataset,
+    subsample,
+)
+
+
+def test_batches_cover_each_epoch_once_and_repeat_exactly():
+    n, b = 10, 3
+    drawn = np.concatenate(
+        [batch_indices(n, b, s, seed=1, stage=2) for s in range(10)]
+    )  # 30 = 3 epochs
+    for e in range(3):
+        assert sorted(drawn[e * n : (e + 1) * n]) == list(range(n))
+    again = batch_indices(n, b, 4, seed=1, stage=2)
+    assert np.array_equal(again, drawn[12:15])
+    assert not np.array_equal(
+        drawn[:10], np.concatenate([batch_indices(n, b, s, seed=2, stage=2) for s in range(4)])[:10]
+    )
+
+
+def test_ranks_take_disjoint_slices_of_the_global_batch():
+    n = 16
+    r0 = batch_indices(n, 4, 1, seed=0, stage=1, rank=0, world=2)
+    r1 = batch_indices(n, 4, 1, seed=0, stage=1, rank=1, world=2)
+    single = batch_indices(n, 8, 1, seed=0, stage=1)
+    assert np.array_equal(np.concatenate([r0, r1]), single)
+    with pytest.raises(ValueError, match="empty"):
+        batch_indices(0, 4, 0, seed=0, stage=1)
+
+
+def test_subsample_keeps_or_pads():
+    pts = torch.zeros(5, 3)
+    gen = torch.Generator().manual_seed(0)
+    assert subsample(pts, 5, gen).tolist() == [0, 1, 2, 3, 4]
+    down = subsample(torch.zeros(50, 3), 8, gen)
+    assert len(down) == 8 and len(set(down.tolist())) == 8
+    up = subsample(pts, 9, gen)
+    assert len(up) == 9 and up[:5].tolist() == [0, 1, 2, 3, 4] and up.max() < 5
+
+
+def test_stage_items_from_generated_data(mini_data):
+    clouds = stage0_clouds(mini_data)
+    # 4 train shapes in PartNet format plus one partial view each.
+    assert len(clouds) == 8
+    assert {CATEGORIES[c.label] for c in clouds} == {"mug", "knife", "chair", "bottle"}
+    items = stage1_items(mini_data)
+    assert len(items) >= 4 * 2
+    for it in items:
+        assert it.target.shape == (2048,) and 0 < it.target.sum() < 2048
+        assert it.instruction.endswith((".", "?"))
+    ds = stage2_dataset(mini_data)
+    assert len(ds) > 0 and {ds[i]["affordance"] for i in range(len(ds))} <= set(AFFORDANCES)
+    assert len(stage2_dataset(mini_data, include_partial=False)) < len(ds)
+    with pytest.raises(FileNotFoundError, match="generate"):
+        stage1_items(mini_data / "nowhere")

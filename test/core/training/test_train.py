@@ -1,0 +1,193 @@
+"""The training entry point on the tiny preset: all stages, exact resume, two-process DDP."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from voxafford_core.checkpoint import load_checkpoint
+from voxafford_core.predictor import AffordancePredictor
+from voxafford_core.training.config import load_config
+from voxafford_core.training.train import run
+
+REPO = Path(__file__).resolve().parents[3]
+
+
+def _cfg(data, out, *extra):
+    return load_config(
+        None,
+        [
+            "preset=tiny",
+            f"data_dir={data}",
+            f"output_dir={out}",
+            "log_every=1",
+            "save_every=2",
+            "stage0.vqvae_steps=2",
+            "stage0.vqvae_batch_size=1",
+            "stage0.pointbert_steps=2",
+            "stage0.pointbert_batch_size=4",
+            "stage1.steps=2",
+            "stage1.batch_size=2",
+            "stage2.steps=4",
+            "stage2.batch_size=2",
+            "stage2.warmup_steps=1",
+            *extra,
+        ],
+    )
+
+
+def _weights(directory: Path) -> dict[str, torch.Tensor]:
+    return load_file(str(directory / "model.safetensors"))
+
+
+@pytest.fixture(scope="module")
+def full_run(mini_data, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    final = run(_cfg(mini_data, out), progress=False)
+    return out, final
+
+
+def test_all_stages_write_checkpoints_and_logs(full_run):
+    out, final = full_run
+    assert final == out / "model"
+    for k in (0, 1, 2):
+        assert (out / f"stage{k}" / "model" / "model.safetensors").is_file()
+    records = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    stages = {r["stage"] for r in records}
+    assert stages == {"stage0_vqvae", "stage0_pointbert", "stage1", "stage2"}
+    stage2 = [r for r in records if r["stage"] == "stage2"]
+    assert [r["step"] for r in stage2] == [1, 2, 3, 4]
+    assert all(np.isfinite(r["loss"]) and {"bce", "dice", "ce", "iou"} <= set(r) for r in stage2)
+
+
+def test_stages_change_what_they_train(full_run):
+    out, _ = full_run
+    s0, s1, s2 = (_weights(out / f"stage{k}" / "model") for k in (0, 1, 2))
+    changed = lambda a, b, prefix: any(  # noqa: E731
+        not torch.equal(a[k], b[k]) for k in a if k.startswith(prefix)
+    )
+    # Stage 1 trains f_PB and f_AFD only; the encoders and LoRA stay as stage 0 left them.
+    assert changed(s0, s1, "point_backbone.") and changed(s0, s1, "decoder.")
+    assert not changed(s0, s1, "voxel_encoder.") and not changed(s0, s1, "point_encoder.")
+    assert not changed(s0, s1, "fusion.") and not any(
+        not torch.equal(s0[k], s1[k]) for k in s0 if "lora_" in k
+    )
+    # Stage 2 adds LoRA and fusion; the frozen encoders do not move.
+    assert changed(s1, s2, "fusion.") and any(
+        not torch.equal(s1[k], s2[k]) for k in s1 if "lora_B" in k
+    )
+    assert not changed(s1, s2, "voxel_encoder.") and not changed(s1, s2, "point_encoder.")
+
+
+def test_stage0_pretrains_the_encoders(full_run, mini_data):
+    out, _ = full_run
+    from voxafford_core.build import build_voxafford
+
+    fresh = build_voxafford("tiny").trainable_state_dict()
+    s0 = _weights(out / "stage0" / "model")
+    for prefix in ("voxel_encoder.", "point_encoder."):
+        assert any(not torch.equal(fresh[k], s0[k]) for k in fresh if k.startswith(prefix))
+
+
+def test_final_checkpoint_loads_in_the_predictor(full_run):
+    _, final = full_run
+    model = load_checkpoint(final)
+    assert model.config.ablation.use_fusion
+    pred = AffordancePredictor.from_checkpoint(final)
+    pred.set_scene(np.random.default_rng(0).normal(size=(300, 3)).astype(np.float32))
+    scores = pred.query(["grasp the mug", "pour from the bottle"])
+    assert scores.shape == (2, 300) and np.isfinite(scores).all()
+
+
+def test_resume_gives_the_same_weights_as_an_uninterrupted_run(full_run, mini_data, tmp_path):
+    out, _ = full_run
+    # Both runs start stage 2 from the same stage-1 checkpoint; one stops after 2 of 4 steps.
+    resumed = tmp_path / "resumed"
+    (resumed / "stage1").mkdir(parents=True)
+    for k in (0, 1):
+        shutil.copytree(out / f"stage{k}" / "model", resumed / f"stage{k}" / "model")
+    partial = run(_cfg(mini_data, resumed, "max_steps_per_run=2"), stages=[2], progress=False)
+    assert partial == resumed / "stage2" / "state"
+    assert json.loads((partial / "state.json").read_text()) == {"step": 2}
+    assert not (resumed / "model").exists()
+    final = run(_cfg(mini_data, resumed), stages=[2], progress=False)
+    a, b = _weights(out / "model"), _weights(final)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+
+
+def test_ablation_run_starts_from_another_runs_checkpoint(full_run, mini_data, tmp_path):
+    out, _ = full_run
+    final = run(
+        _cfg(
+            mini_data,
+            tmp_path / "abl",
+            "use_fusion=false",
+            f"init_from={out}/stage1/model",
+            "stage2.steps=1",
+        ),
+        stages=[2],
+        progress=False,
+    )
+    model = load_checkpoint(final)
+    assert not model.config.ablation.use_fusion
+    s1, s2 = _weights(out / "stage1" / "model"), _weights(final)
+    # Fusion is unused without it, so it keeps its stage-1 values; the decoder trains.
+    assert all(torch.equal(s1[k], s2[k]) for k in s1 if k.startswith("fusion."))
+    assert any(not torch.equal(s1[k], s2[k]) for k in s1 if k.startswith("decoder."))
+
+
+def test_cli_two_process_ddp(mini_data, tmp_path):
+    out = tmp_path / "ddp"
+    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc_per_node",
+        "2",
+        "-m",
+        "voxafford_core.training.train",
+        "--stage",
+        "2",
+        "--output",
+        str(out),
+        "preset=tiny",
+        f"data_dir={mini_data}",
+        "stage2.steps=2",
+        "stage2.batch_size=1",
+        "log_every=1",
+    ]
+    # A new session, so a hung run can be stopped with all its worker processes.
+    proc = subprocess.Popen(
+        cmd,
+        env=env,
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        stdout, stderr = proc.communicate(timeout=240)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        raise
+    assert proc.returncode == 0, stderr[-3000:]
+    records = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in records] == [1, 2]
+    assert (out / "model" / "model.safetensors").is_file()
+    assert '"checkpoint"' in stdout

@@ -1,0 +1,201 @@
+"""Training configuration: one dataclass per stage, nested in :class:`TrainConfig`.
+
+A config file (YAML or JSON) holds a dict of :class:`TrainConfig` fields; ``key=value``
+overrides on the command line address nested fields with dots (``stage2.steps=50``).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from voxafford_core.config import check_choice, check_positive, check_range, from_dict, param
+
+STAGES = (0, 1, 2)
+
+
+@dataclass
+class Stage0Config:
+    """Stage 0: pretrain the encoders that have no pretrained weights here, then freeze them.
+
+    The voxel VQVAE encoder learns occupancy reconstruction (with a small decoder, thrown away
+    afterwards); PointBERT learns category classification of the procedural shapes.
+    """
+
+    vqvae_steps: int = param(200, description="VQVAE occupancy-reconstruction steps (0 skips)")
+    vqvae_batch_size: int = param(4, description="occupancy grids per step and process")
+    vqvae_lr: float = param(2e-3, description="AdamW learning rate of the VQVAE pretraining")
+    vqvae_pos_weight: float = param(
+        8.0, description="BCE weight of occupied cells (occupancy is sparse)"
+    )
+    pointbert_steps: int = param(200, description="PointBERT classification steps (0 skips)")
+    pointbert_batch_size: int = param(16, description="clouds per step and process")
+    pointbert_lr: float = param(1e-3, description="AdamW learning rate of PointBERT pretraining")
+
+    def __post_init__(self) -> None:
+        owner = "Stage0Config"
+        for name in ("vqvae_steps", "pointbert_steps"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{owner}.{name} must be >= 0, got {getattr(self, name)}")
+        for name in (
+            "vqvae_batch_size",
+            "vqvae_lr",
+            "vqvae_pos_weight",
+            "pointbert_batch_size",
+            "pointbert_lr",
+        ):
+            check_positive(owner, name, getattr(self, name))
+
+
+@dataclass
+class StageConfig:
+    """One optimisation stage of the VoxAfford model (stage 1 or stage 2)."""
+
+    steps: int = param(100, description="optimizer steps (0 skips the stage)")
+    batch_size: int = param(4, description="samples per step and process")
+    lr: float = param(3e-4, description="peak AdamW learning rate")
+    weight_decay: float = param(0.0, description="AdamW weight decay")
+    warmup_steps: int = param(10, description="linear warm-up steps, then cosine decay to lr_min")
+    lr_min_ratio: float = param(0.1, description="final learning rate as a fraction of lr")
+    grad_clip: float = param(1.0, description="gradient-norm clip (0 disables)")
+    lambda_ce: float = param(1.0, description="weight of the answer cross-entropy (stage 2)")
+    lambda_bce: float = param(2.0, description="weight of the per-point BCE")
+    lambda_dice: float = param(0.5, description="weight of the dice loss")
+    pos_weight: float = param(1.0, description="BCE weight of positive points (1: plain BCE)")
+
+    def __post_init__(self) -> None:
+        owner = "StageConfig"
+        if self.steps < 0:
+            raise ValueError(f"{owner}.steps must be >= 0, got {self.steps}")
+        check_positive(owner, "batch_size", self.batch_size)
+        check_positive(owner, "lr", self.lr)
+        if self.warmup_steps < 0:
+            raise ValueError(f"{owner}.warmup_steps must be >= 0, got {self.warmup_steps}")
+        check_range(owner, "lr_min_ratio", self.lr_min_ratio, 0.0, 1.0)
+        check_positive(owner, "pos_weight", self.pos_weight)
+        for name in ("weight_decay", "grad_clip", "lambda_ce", "lambda_bce", "lambda_dice"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{owner}.{name} must be >= 0, got {getattr(self, name)}")
+
+
+def _stage1_default() -> StageConfig:
+    return StageConfig(steps=100, lr=1e-3, lambda_ce=0.0)
+
+
+def _stage2_default() -> StageConfig:
+    return StageConfig(steps=300, lr=3e-4)
+
+
+@dataclass
+class TrainConfig:
+    """Everything one training run needs; a config file holds these fields."""
+
+    preset: str = param(
+        "small", description="model preset of voxafford_core.build (tiny, small, ...)"
+    )
+    use_fusion: bool = param(
+        True, description="voxel-token fusion on (off: the paper's key ablation)"
+    )
+    llm_max_layers: int = param(
+        0, description="keep only the first N LLM layers (0: all); a speed knob of the model config"
+    )
+    num_points: int = param(0, description="points per object the model sees (0: the preset's)")
+    model_seed: int = param(0, description="seed of the model's randomly initialised parts")
+    init_from: str = param(
+        "", description="checkpoint directory whose weights start the run (e.g. share stages 0-1)"
+    )
+    data_dir: str = param("", description="generated data root (holds affordancenet/, partnet/)")
+    output_dir: str = param("runs/small", description="where stages, logs and the final model go")
+    seed: int = param(
+        0, description="seed of data order and dropout (per step, so resume is exact)"
+    )
+    include_partial: bool = param(True, description="train stage 2 on partial views as well")
+    max_samples: int = param(0, description="use at most this many training samples (0: all)")
+    mixed_precision: str = param("no", description="Accelerate mixed precision: 'no' or 'bf16'")
+    cpu: bool = param(True, description="force CPU even where an accelerator is present")
+    max_steps_per_run: int = param(
+        0,
+        description="stop a stage after this many steps in one call (0: run it to the end)",
+    )
+    log_every: int = param(10, description="log a line every N steps")
+    save_every: int = param(50, description="write a resumable state every N steps")
+    stage0: Stage0Config = param(description="encoder pretraining", factory=Stage0Config)
+    stage1: StageConfig = param(
+        description="part-segmentation pretraining", factory=_stage1_default
+    )
+    stage2: StageConfig = param(description="affordance training", factory=_stage2_default)
+
+    def __post_init__(self) -> None:
+        owner = "TrainConfig"
+        check_choice(owner, "mixed_precision", self.mixed_precision, ("no", "bf16"))
+        if self.llm_max_layers < 0:
+            raise ValueError(f"{owner}.llm_max_layers must be >= 0, got {self.llm_max_layers}")
+        if self.num_points < 0:
+            raise ValueError(
+                f"{owner}.num_points must be >= 0 (0: the preset's), got {self.num_points}"
+            )
+        if self.max_steps_per_run < 0:
+            raise ValueError(
+                f"{owner}.max_steps_per_run must be >= 0, got {self.max_steps_per_run}"
+            )
+        if self.max_samples < 0:
+            raise ValueError(f"{owner}.max_samples must be >= 0, got {self.max_samples}")
+        check_positive(owner, "log_every", self.log_every)
+        check_positive(owner, "save_every", self.save_every)
+
+    def model_overrides(self) -> dict[str, Any]:
+        """The overrides of :func:`voxafford_core.build.preset_config` this run asks for."""
+        out: dict[str, Any] = {"seed": self.model_seed, "ablation": {"use_fusion": self.use_fusion}}
+        if self.llm_max_layers:
+            out["language_model"] = {"max_layers": self.llm_max_layers}
+        if self.num_points:
+            out["num_points"] = self.num_points
+        return out
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        low = text.lower()
+        if low in ("true", "false"):
+            return low == "true"
+        return text
+
+
+def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """Apply ``key=value`` strings (dotted keys for nested fields) to a config dict in place."""
+    for item in overrides:
+        if "=" not in item:
+            raise ValueError(f"override {item!r} must look like key=value, e.g. stage2.steps=50")
+        key, value = item.split("=", 1)
+        node = data
+        parts = key.split(".")
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise ValueError(f"override {item!r}: {p!r} is not a nested config")
+        node[parts[-1]] = _parse_value(value)
+    return data
+
+
+def load_config(path: str | Path | None, overrides: list[str] | None = None) -> TrainConfig:
+    """Read a YAML or JSON config file (or start from defaults), apply overrides, validate."""
+    data: dict[str, Any] = {}
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"config file {path} does not exist; see configs/ for examples")
+        text = path.read_text()
+        if path.suffix in (".yaml", ".yml"):
+            import yaml
+
+            data = yaml.safe_load(text) or {}
+        else:
+            data = json.loads(text)
+        if not isinstance(data, dict):
+            raise ValueError(f"{path} must hold a mapping of TrainConfig fields")
+    apply_overrides(data, list(overrides or []))
+    return from_dict(TrainConfig, data)

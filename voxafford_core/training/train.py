@@ -1,0 +1,383 @@
+"""Train VoxAfford in stages: ``python -m voxafford_core.training.train --config FILE``.
+
+    python -m voxafford_core.training.train --config configs/small.yaml [--stage 0|1|2|all]
+        [--resume DIR] [--output DIR] [key=value ...]
+
+- stage 0: pretrain the encoders without pretrained weights here (VQVAE: occupancy
+  reconstruction; PointBERT: category classification), then freeze them;
+- stage 1: part-segmentation pretraining of f_PB and f_AFD (everything else frozen);
+- stage 2: affordance training of LoRA, fusion, propagation, f_PB and f_AFD with
+  λ1 CE + λ2 BCE + λ3 Dice.
+
+Each finished stage writes a loadable checkpoint ``OUTPUT/stage{k}/model``; a later stage run
+on its own starts from the newest earlier one. ``OUTPUT/model`` is the final checkpoint.
+``--resume DIR`` continues the run in ``DIR`` from its last saved state. Multi-process:
+``accelerate launch --num_processes 2 --cpu -m voxafford_core.training.train ...``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from voxafford_core.config import to_dict
+from voxafford_core.data.shapes import CATEGORIES
+from voxafford_core.point_ops import normalize_unit_sphere, voxelize
+from voxafford_core.training.config import STAGES, StageConfig, TrainConfig, load_config
+from voxafford_core.training.data import (
+    batch_indices,
+    stage0_clouds,
+    stage1_items,
+    stage2_dataset,
+    subsample,
+)
+from voxafford_core.training.losses import mask_losses
+from voxafford_core.training.pretrain import (
+    PointCategoryClassifier,
+    VoxelReconstruction,
+    reconstruction_loss,
+)
+from voxafford_core.training.trainer import STATE_DIR, JsonLog, StageSpec, run_stage
+
+MODEL_DIR = "model"
+
+
+def make_accelerator(cfg: TrainConfig):
+    """An ``accelerate.Accelerator`` for ``cfg``; DDP tolerates parameters left unused."""
+    from accelerate import Accelerator, DistributedDataParallelKwargs
+
+    return Accelerator(
+        cpu=cfg.cpu,
+        mixed_precision=cfg.mixed_precision,
+        kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=True)],
+    )
+
+
+def _tensor_state(module: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v for k, v in module.state_dict().items()}
+
+
+def _load_module_state(
+    module: torch.nn.Module, state: dict[str, torch.Tensor], source: str
+) -> None:
+    from voxafford_core.checkpoint import load_state_strict
+
+    load_state_strict(module, state, source=source)
+
+
+def _trim(items: list, max_samples: int) -> list:
+    return items[:max_samples] if max_samples else items
+
+
+def _stack_points(
+    clouds: Sequence[np.ndarray], num: int, generator: torch.Generator
+) -> tuple[torch.Tensor, list]:
+    out, picks = [], []
+    for pts in clouds:
+        t = torch.from_numpy(np.asarray(pts, dtype=np.float32))
+        idx = subsample(t, num, generator)
+        out.append(t[idx])
+        picks.append(idx)
+    return torch.stack(out), picks
+
+
+# ------------------------------------------------------------------------------------ stage 0
+
+
+def stage0_specs(cfg: TrainConfig, model, accelerator) -> list[StageSpec]:
+    """The VQVAE and PointBERT pretraining stages (either can be switched off by 0 steps)."""
+    s0 = cfg.stage0
+    clouds = _trim(
+        stage0_clouds(cfg.data_dir, include_partial=cfg.include_partial), cfg.max_samples
+    )
+    rank, world = accelerator.process_index, accelerator.num_processes
+    specs = []
+    if s0.vqvae_steps:
+        recon = VoxelReconstruction(encoder=model.voxel_encoder)
+
+        def vq_compute(module, step, gen):
+            idx = batch_indices(
+                len(clouds),
+                s0.vqvae_batch_size,
+                step,
+                seed=cfg.seed,
+                stage=0,
+                rank=rank,
+                world=world,
+            )
+            pts = torch.stack([torch.from_numpy(clouds[i].points) for i in idx]).to(
+                accelerator.device
+            )
+            occ = voxelize(normalize_unit_sphere(pts)[0] * 0.5, 64)
+            logits = module(occ)
+            loss = reconstruction_loss(logits, occ, s0.vqvae_pos_weight)
+            with torch.no_grad():
+                pred = logits > 0
+                iou = (pred & (occ > 0.5)).sum() / (pred | (occ > 0.5)).sum().clamp_min(1)
+            return loss, {"occ_iou": float(iou)}
+
+        specs.append(
+            StageSpec(
+                name="stage0_vqvae",
+                index=0,
+                module=recon,
+                params=list(recon.parameters()),
+                config=StageConfig(
+                    steps=s0.vqvae_steps,
+                    batch_size=s0.vqvae_batch_size,
+                    lr=s0.vqvae_lr,
+                    warmup_steps=10,
+                    lambda_ce=0.0,
+                ),
+                compute=vq_compute,
+                state=lambda: _tensor_state(recon),
+                load_state=lambda d: _load_module_state(recon, d, "stage0_vqvae state"),
+            )
+        )
+    if s0.pointbert_steps:
+        clf = PointCategoryClassifier(encoder=model.point_encoder, num_classes=len(CATEGORIES))
+        num = model.config.num_points
+
+        def pb_compute(module, step, gen):
+            idx = batch_indices(
+                len(clouds),
+                s0.pointbert_batch_size,
+                step,
+                seed=cfg.seed,
+                stage=10,
+                rank=rank,
+                world=world,
+            )
+            pts, _ = _stack_points([clouds[i].points for i in idx], num, gen)
+            pts = normalize_unit_sphere(pts.to(accelerator.device))[0]
+            labels = torch.tensor([clouds[i].label for i in idx], device=accelerator.device)
+            logits = module(pts)
+            loss = F.cross_entropy(logits.float(), labels)
+            return loss, {"acc": float((logits.argmax(-1) == labels).float().mean())}
+
+        specs.append(
+            StageSpec(
+                name="stage0_pointbert",
+                index=10,
+                module=clf,
+                params=list(clf.parameters()),
+                config=StageConfig(
+                    steps=s0.pointbert_steps,
+                    batch_size=s0.pointbert_batch_size,
+                    lr=s0.pointbert_lr,
+                    warmup_steps=10,
+                    lambda_ce=0.0,
+                ),
+                compute=pb_compute,
+                state=lambda: _tensor_state(clf),
+                load_state=lambda d: _load_module_state(clf, d, "stage0_pointbert state"),
+            )
+        )
+    return specs
+
+
+# ------------------------------------------------------------------------------------ stages 1-2
+
+
+def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
+    sc = cfg.stage1 if stage == 1 else cfg.stage2
+    rank, world = accelerator.process_index, accelerator.num_processes
+    num = model.config.num_points
+    if stage == 1:
+        items = _trim(stage1_items(cfg.data_dir, seed=cfg.seed), cfg.max_samples)
+        n_items = len(items)
+
+        def fetch(i):
+            it = items[i]
+            return it.points, it.instruction, it.target
+    else:
+        dataset = stage2_dataset(cfg.data_dir, include_partial=cfg.include_partial, seed=cfg.seed)
+        n_items = min(len(dataset), cfg.max_samples) if cfg.max_samples else len(dataset)
+
+        def fetch(i):
+            it = dataset[i]
+            return it["points"].numpy(), it["instruction"], it["target"].numpy()
+
+    score_text = stage == 2 and sc.lambda_ce > 0
+
+    def compute(module, step, gen):
+        idx = batch_indices(
+            n_items, sc.batch_size, step, seed=cfg.seed, stage=stage, rank=rank, world=world
+        )
+        rows = [fetch(int(i)) for i in idx]
+        pts, picks = _stack_points([r[0] for r in rows], num, gen)
+        target = torch.stack(
+            [torch.from_numpy(np.asarray(r[2], dtype=np.float32))[p] for r, p in zip(rows, picks)]
+        )
+        out = module(pts.to(accelerator.device), [r[1] for r in rows], None, labels_text=score_text)
+        losses = mask_losses(out.logits, target.to(accelerator.device), sc.pos_weight)
+        loss = sc.lambda_bce * losses["bce"] + sc.lambda_dice * losses["dice"]
+        logs = {k: float(v.detach()) for k, v in losses.items()}
+        if score_text and out.lm_loss is not None:
+            loss = loss + sc.lambda_ce * out.lm_loss
+            logs["ce"] = float(out.lm_loss.detach())
+        with torch.no_grad():
+            pred = torch.sigmoid(out.logits.float()) > 0.4
+            gt = target.to(pred.device) > 0.5
+            inter, union = (pred & gt).sum(-1).float(), (pred | gt).sum(-1).float()
+            logs["iou"] = float((inter / union.clamp_min(1)).mean())
+        return loss, logs
+
+    model.freeze_for_stage(stage)
+    params = [p for p in model.parameters() if p.requires_grad]
+
+    def load(d):
+        model.load_trainable_state_dict(d, source=f"stage{stage} state")
+
+    return StageSpec(
+        name=f"stage{stage}",
+        index=stage,
+        module=model,
+        params=params,
+        config=sc,
+        compute=compute,
+        state=model.trainable_state_dict,
+        load_state=load,
+    )
+
+
+# ------------------------------------------------------------------------------------ driver
+
+
+def _stage_done(out: Path, stage: int) -> bool:
+    return (out / f"stage{stage}" / MODEL_DIR / "model.safetensors").is_file()
+
+
+def _load_checkpoint_weights(model, directory: Path) -> None:
+    from safetensors.torch import load_file
+
+    path = directory / "model.safetensors"
+    model.load_trainable_state_dict(load_file(str(path)), source=str(path))
+
+
+def run(cfg: TrainConfig, stages: Sequence[int] = STAGES, *, progress: bool = True) -> Path:
+    """Run ``stages`` of ``cfg``; returns the directory of the final checkpoint."""
+    from voxafford_core.build import build_voxafford
+    from voxafford_core.checkpoint import save_checkpoint
+
+    stages = sorted(set(stages))
+    bad = [s for s in stages if s not in STAGES]
+    if bad:
+        raise ValueError(f"stages must be among {STAGES}, got {bad}")
+    accelerator = make_accelerator(cfg)
+    out = Path(cfg.output_dir)
+    if accelerator.is_main_process:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "train_config.json").write_text(json.dumps(to_dict(cfg), indent=2) + "\n")
+    log = JsonLog(out / "log.jsonl", accelerator.is_main_process)
+    model = build_voxafford(cfg.preset, **cfg.model_overrides())
+    torch.manual_seed(cfg.seed)  # the stage-0 heads are initialised from the global generator
+    start_dir = None
+    for j in range(stages[0] - 1, -1, -1):
+        if _stage_done(out, j):
+            start_dir = out / f"stage{j}" / MODEL_DIR
+            break
+    if start_dir is None and cfg.init_from:
+        start_dir = Path(cfg.init_from)
+    if start_dir is not None:
+        accelerator.print(f"initialising from {start_dir}")
+        _load_checkpoint_weights(model, start_dir)
+    model.to(accelerator.device)
+    common = dict(
+        accelerator=accelerator,
+        seed=cfg.seed,
+        log_every=cfg.log_every,
+        save_every=cfg.save_every,
+        log=log,
+        progress=progress,
+        max_steps=cfg.max_steps_per_run,
+    )
+    for stage in stages:
+        stage_dir = out / f"stage{stage}"
+        if _stage_done(out, stage):
+            accelerator.print(f"stage {stage} already finished in {stage_dir}; loading it")
+            _load_checkpoint_weights(model, stage_dir / MODEL_DIR)
+            continue
+        if stage == 0:
+            for enc in (model.voxel_encoder, model.point_encoder):
+                enc.requires_grad_(True)
+            finished = True
+            for spec in stage0_specs(cfg, model, accelerator):
+                spec.module.train()
+                finished = finished and run_stage(spec, stage_dir=stage_dir / spec.name, **common)
+            for enc in (model.voxel_encoder, model.point_encoder):
+                enc.requires_grad_(False)
+                enc.eval()
+            model.freeze_for_stage(2)
+        else:
+            spec = _model_spec(cfg, model, accelerator, stage)
+            finished = run_stage(spec, stage_dir=stage_dir, **common) if spec.config.steps else True
+            model.freeze_for_stage(2)
+        if not finished:
+            accelerator.print(
+                f"stage {stage} stopped after max_steps_per_run; resume with --resume {out}"
+            )
+            accelerator.end_training()
+            return stage_dir / STATE_DIR
+        accelerator.wait_for_everyone()
+        if accelerator.is_main_process:
+            save_checkpoint(model, stage_dir / MODEL_DIR)
+        accelerator.wait_for_everyone()
+    final = out / MODEL_DIR
+    if accelerator.is_main_process:
+        save_checkpoint(model.eval(), final)
+    accelerator.wait_for_everyone()
+    accelerator.end_training()
+    return final
+
+
+def _parse(argv: Sequence[str] | None) -> tuple[TrainConfig, list[int]]:
+    parser = argparse.ArgumentParser(
+        prog="python -m voxafford_core.training.train", description=__doc__.split("\n")[0]
+    )
+    parser.add_argument(
+        "--config", help="YAML or JSON file of TrainConfig fields (configs/small.yaml)"
+    )
+    parser.add_argument(
+        "--stage", default="all", choices=["0", "1", "2", "all"], help="which stage(s) to run"
+    )
+    parser.add_argument(
+        "--resume", help="continue the run in this output directory from its last state"
+    )
+    parser.add_argument("--output", help="output directory (overrides output_dir)")
+    parser.add_argument(
+        "overrides", nargs="*", help="key=value overrides, dotted for nested: stage2.steps=50"
+    )
+    args = parser.parse_args(argv)
+    cfg = load_config(args.config, args.overrides)
+    if args.resume and args.output and Path(args.resume) != Path(args.output):
+        parser.error(
+            "--resume continues in its own directory; do not also pass a different --output"
+        )
+    if args.resume:
+        if not Path(args.resume).is_dir():
+            parser.error(f"--resume {args.resume}: no such run directory")
+        cfg = dataclasses.replace(cfg, output_dir=args.resume)
+    elif args.output:
+        cfg = dataclasses.replace(cfg, output_dir=args.output)
+    if not cfg.data_dir:
+        parser.error("data_dir is not set; put it in the config or pass data_dir=DIR")
+    stages = list(STAGES) if args.stage == "all" else [int(args.stage)]
+    return cfg, stages
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    cfg, stages = _parse(argv)
+    final = run(cfg, stages)
+    print(json.dumps({"checkpoint": str(final)}))
+
+
+if __name__ == "__main__":
+    main()
