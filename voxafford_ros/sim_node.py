@@ -167,7 +167,7 @@ class SimNode(Node):
         finally:
             self._ready.set()
         try:
-            while not self._stop.is_set():
+            while not self._stop.is_set() and self.context.ok():
                 try:
                     work, reply = self._commands.get_nowait()
                 except queue.Empty:
@@ -194,6 +194,14 @@ class SimNode(Node):
         return result
 
     def _after_step(self, sim_time: float) -> None:
+        try:
+            self._publish_due(sim_time)
+        except Exception:
+            if self.context.ok():
+                raise
+            self._stop.set()  # Ctrl-C shut the context down under us: stop quietly
+
+    def _publish_due(self, sim_time: float) -> None:
         cfg = self.config
         if sim_time >= self._next_joint:
             self._next_joint = sim_time + 1.0 / cfg.joint_state_rate_hz
