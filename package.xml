@@ -21,10 +21,15 @@
   <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>message_filters</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-h5py</exec_depend>
   <!-- Not in rosdep's base keys on every platform; installed from PyPI by requirements.txt. -->
   <exec_depend>python3-pytorch-pip</exec_depend>
   <exec_depend>python3-open3d-pip</exec_depend>
