@@ -34,6 +34,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=100, help="first trial's seed")
     parser.add_argument("--out", default="build/bench_pick")
     parser.add_argument("--camera-scale", type=float, default=0.5)
+    parser.add_argument(
+        "--ground-truth",
+        action="store_true",
+        help="masks from the simulator's ground truth instead of the model (the robot side alone)",
+    )
     args = parser.parse_args(argv)
 
     out = Path(args.out).resolve()
@@ -44,6 +49,11 @@ def main(argv: list[str] | None = None) -> int:
         seed=args.seed,
         model=model_params(args.checkpoint),
         camera_scale=args.camera_scale,
+        detect_service=(
+            "/sim_node/ground_truth_affordance"
+            if args.ground_truth
+            else "/affordance_node/detect_affordance"
+        ),
     )
     try:
         for obj in args.objects:

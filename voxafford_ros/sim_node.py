@@ -9,7 +9,9 @@ executes ``trajectory_msgs/JointTrajectory`` from ``trajectory_topic`` (as ros2_
 joint_trajectory_controller would) after checking it against Franka's limits, reporting on
 ``~/trajectory_result``; takes gripper widths (std_msgs/Float64, metres) on ``gripper_topic``
 (reporting on ``~/gripper_result``);
-``~/reset_scene`` (voxafford_interfaces/srv/ResetScene) places a new object.
+``~/reset_scene`` (voxafford_interfaces/srv/ResetScene) places a new object;
+``~/ground_truth_affordance`` answers like ``detect_affordance`` with the true region (for
+testing and benchmarking the robot side without the model).
 
 All PyBullet work happens on one simulation thread; ROS callbacks hand it commands.
 """
@@ -43,7 +45,7 @@ from sim.objects import CATEGORIES
 from sim.world import SimWorld, SimWorldConfig
 from voxafford_core.config import check_choice, check_positive, check_range, param
 from voxafford_core.grasping.trajectory import JointTrajectoryData, TrajectoryLimitError
-from voxafford_interfaces.srv import ResetScene
+from voxafford_interfaces.srv import DetectAffordance, ResetScene
 from voxafford_ros.parameters import declare_config
 from voxafford_ros.runner import run_node
 
@@ -140,6 +142,12 @@ class SimNode(Node):
             Float64, cfg.gripper_topic, self._on_gripper, 10, callback_group=commands
         )
         self.create_service(ResetScene, "~/reset_scene", self._on_reset, callback_group=commands)
+        self.create_service(
+            DetectAffordance,
+            "~/ground_truth_affordance",
+            self._on_ground_truth_affordance,
+            callback_group=MutuallyExclusiveCallbackGroup(),
+        )
         self.get_logger().info(
             f"simulating a {cfg.object} ({self.world.renderer} renderer, {cam.width}x{cam.height} "
             f"cameras); calibration written to {self.calibration_path}"
@@ -347,6 +355,33 @@ class SimNode(Node):
         response.message = f"placed a {request.object} (seed {request.seed})"
         response.object_pose = matrix_to_pose(result)
         self._next_camera = 0.0  # publish the new scene right away
+        return response
+
+    def _on_ground_truth_affordance(self, request, response):
+        """The object's points as the cameras see them, with the true affordance region as the
+        mask: a stand-in for affordance_node that isolates the robot side from the model."""
+
+        def run():
+            points = self.world.object_cloud()
+            return points, self.world.affordance_mask(points)
+
+        try:
+            points, mask = self._call(run)
+        except Exception as exc:
+            response.success, response.message = False, f"ground truth failed: {exc}"
+            return response
+        step = max(1, len(points) // 3000)
+        points, mask = points[::step].astype(np.float32), mask[::step]
+        response.success = len(points) > 0
+        response.message = f"ground truth: {int(mask.sum())} of {len(points)} points"
+        response.threshold = 0.5
+        response.num_masked = int(mask.sum())
+        response.cloud = create_cloud(
+            points,
+            fields={"affordance": mask.astype(np.float32), "mask": mask.astype(np.uint8)},
+            frame_id="panda_link0",
+            stamp=self.get_clock().now().to_msg(),
+        )
         return response
 
     def close(self) -> None:

@@ -1,9 +1,8 @@
-"""The pick loop in simulation: sim_node -> (a detection service) -> grasp_node -> sim_node.
+"""The pick loop in simulation: sim_node -> grasp_node -> sim_node, with the simulator's
+ground-truth mask (sim_node's ~/ground_truth_affordance answers like detect_affordance).
 
-The affordance mask comes from the simulator's ground truth through a DetectAffordance server
-in the test, which isolates grasp_node, RosArm and sim_node from the model: this test proves
-the robot side picks reliably when the mask is right. The full pipeline with the shipped
-model is covered by the demo test.
+This isolates grasp_node, RosArm and sim_node from the model: it proves the robot side picks
+when the mask is right. The full pipeline with the shipped model is the demo test's.
 """
 
 from __future__ import annotations
@@ -11,14 +10,12 @@ from __future__ import annotations
 import json
 import threading
 
-import numpy as np
 import pytest
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.parameter import Parameter
 from std_msgs.msg import String
 
-from msg_adapters.point_cloud2 import create_cloud
-from voxafford_interfaces.srv import DetectAffordance, Pick
+from voxafford_interfaces.srv import Pick
 from voxafford_ros.grasp_node import GraspNode
 from voxafford_ros.sim_node import SimNode
 
@@ -39,56 +36,36 @@ def loop(ros_context, tmp_path):
     )
     grasp = GraspNode(
         context=ros_context,
-        parameter_overrides=[Parameter("detect_service", value="/truth/detect_affordance")],
+        parameter_overrides=[
+            Parameter("detect_service", value="/sim_node/ground_truth_affordance")
+        ],
     )
-    oracle = rclpy.create_node("truth", context=ros_context)
-    requests: list[str] = []
-
-    def detect(request, response):
-        requests.append(request.query)
-        # On the simulation thread: the object's rendered points and the ground-truth mask.
-        points, mask = sim._call(
-            lambda: (lambda pts: (pts, sim.world.affordance_mask(pts)))(sim.world.object_cloud())
-        )
-        points = points[::3].astype(np.float32)
-        mask = mask[::3]
-        response.success = True
-        response.message = "ground truth"
-        response.num_masked = int(mask.sum())
-        response.cloud = create_cloud(
-            points,
-            fields={"affordance": mask.astype(np.float32), "mask": mask.astype(np.uint8)},
-            frame_id="panda_link0",
-        )
-        return response
-
-    oracle.create_service(DetectAffordance, "/truth/detect_affordance", detect)
+    client_node = rclpy.create_node("pick_client", context=ros_context)
     truth: list[dict] = []
-    oracle.create_subscription(
+    client_node.create_subscription(
         String, "/sim_node/ground_truth", lambda m: truth.append(json.loads(m.data)), 10
     )
     executor = MultiThreadedExecutor(num_threads=6, context=ros_context)
-    for node in (sim, grasp, oracle):
+    for node in (sim, grasp, client_node):
         executor.add_node(node)
     thread = threading.Thread(target=executor.spin, daemon=True)
     thread.start()
-    yield oracle, requests, truth
+    yield client_node, truth
     executor.shutdown(timeout_sec=5)
     sim.close()
-    for node in (sim, grasp, oracle):
+    for node in (sim, grasp, client_node):
         node.destroy_node()
 
 
 @pytest.mark.slow
 def test_pick_the_mug_by_its_handle(loop, wait_until) -> None:
-    oracle, requests, truth = loop
-    client = oracle.create_client(Pick, "/grasp_node/pick")
+    client_node, truth = loop
+    client = client_node.create_client(Pick, "/grasp_node/pick")
     assert client.wait_for_service(timeout_sec=20)
     future = client.call_async(Pick.Request(query="grasp the mug by its handle"))
     assert wait_until(future.done, timeout_s=400), "no answer from /grasp_node/pick"
     reply = future.result()
     assert reply.success, reply.message
-    assert requests == ["grasp the mug by its handle"]
     assert truth[-1]["held"] and truth[-1]["lifted"]
     assert 0.0 < reply.grasp_width <= 0.08
     assert reply.grasp_pose.header.frame_id == "panda_link0"
