@@ -33,7 +33,8 @@ setup(
     packages=find_packages(
         include=["voxafford_core*", "msg_adapters*", "voxafford_ros*", "sim*"],
     ),
-    package_data={"": ["*.json", "*.safetensors", "*.yaml", "*.urdf", "*.obj"]},
+    # The shipped checkpoint lives in a data folder, not a package: name it explicitly.
+    package_data={"voxafford_core": ["checkpoints/*/*.json", "checkpoints/*/*.safetensors"]},
     include_package_data=True,
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
