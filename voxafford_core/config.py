@@ -31,14 +31,6 @@ def param(
     return dataclasses.field(default=default, metadata=metadata)
 
 
-def describe(cls: type, name: str) -> str:
-    """The description of field ``name`` of configuration dataclass ``cls``."""
-    for f in dataclasses.fields(cls):
-        if f.name == name:
-            return f.metadata.get("description", "")
-    raise KeyError(f"{cls.__name__} has no field {name!r}")
-
-
 def check_positive(owner: str, name: str, value: float) -> None:
     if not value > 0:
         raise ValueError(f"{owner}.{name} must be > 0, got {value!r}")
