@@ -1,31 +1,14 @@
 """Grasp candidates: antipodal, within the stroke, collision-free, above the table."""
 
 import numpy as np
+from grasp_test_helpers import box_cloud
 
 from voxafford_core.grasping.candidates import CandidateConfig, generate_candidates
 
 
-def _box_cloud(lo, hi, spacing=0.003, seed=0):
-    """Points on the surface of an axis-aligned box, with 1 mm noise."""
-    rng = np.random.default_rng(seed)
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    pts = []
-    for axis in range(3):
-        for side in (lo[axis], hi[axis]):
-            others = [a for a in range(3) if a != axis]
-            g = np.meshgrid(
-                *[np.arange(lo[a], hi[a] + 1e-9, spacing) for a in others], indexing="ij"
-            )
-            face = np.zeros((g[0].size, 3))
-            face[:, others[0]], face[:, others[1]], face[:, axis] = g[0].ravel(), g[1].ravel(), side
-            pts.append(face)
-    pts = np.vstack(pts)
-    return pts + rng.normal(scale=0.001, size=pts.shape)
-
-
 def test_bar_handle_is_grasped_across_its_thickness():
     # A 1.5 cm wide, 1 cm tall bar along x, 4-5 cm above the table.
-    pts = _box_cloud([0.45, -0.0075, 0.04], [0.60, 0.0075, 0.05])
+    pts = box_cloud([0.45, -0.0075, 0.04], [0.60, 0.0075, 0.05])
     cands, stats = generate_candidates(pts, np.ones(len(pts), bool), CandidateConfig(seed=1))
     assert cands, stats.summary()
     best = cands[0]
@@ -41,7 +24,7 @@ def test_bar_handle_is_grasped_across_its_thickness():
 
 
 def test_grasps_only_touch_the_masked_part():
-    pts = _box_cloud([0.45, -0.0075, 0.04], [0.60, 0.0075, 0.05])
+    pts = box_cloud([0.45, -0.0075, 0.04], [0.60, 0.0075, 0.05])
     mask = pts[:, 0] > 0.55
     cands, _ = generate_candidates(pts, mask, CandidateConfig(seed=2))
     assert cands
@@ -49,7 +32,7 @@ def test_grasps_only_touch_the_masked_part():
 
 
 def test_object_wider_than_the_stroke_has_no_grasp():
-    pts = _box_cloud([0.45, -0.05, 0.0], [0.55, 0.05, 0.10], spacing=0.005)
+    pts = box_cloud([0.45, -0.05, 0.0], [0.55, 0.05, 0.10], spacing=0.005)
     cands, stats = generate_candidates(pts, np.ones(len(pts), bool), CandidateConfig(seed=0))
     assert cands == []
     assert stats.too_wide > 0
@@ -58,7 +41,7 @@ def test_object_wider_than_the_stroke_has_no_grasp():
 
 def test_flat_object_on_the_table_has_no_grasp_that_hits_the_table():
     # 2 mm tall plate: any finger reaching its sides would go through the table.
-    pts = _box_cloud([0.45, -0.01, 0.0], [0.50, 0.01, 0.002], spacing=0.002)
+    pts = box_cloud([0.45, -0.01, 0.0], [0.50, 0.01, 0.002], spacing=0.002)
     cands, stats = generate_candidates(pts, np.ones(len(pts), bool), CandidateConfig(seed=0))
     assert stats.below_table > 0
     for c in cands:
@@ -66,6 +49,6 @@ def test_flat_object_on_the_table_has_no_grasp_that_hits_the_table():
 
 
 def test_empty_mask_gives_nothing():
-    pts = _box_cloud([0.45, -0.0075, 0.04], [0.60, 0.0075, 0.05])
+    pts = box_cloud([0.45, -0.0075, 0.04], [0.60, 0.0075, 0.05])
     cands, stats = generate_candidates(pts, np.zeros(len(pts), bool))
     assert cands == [] and stats.evaluated == 0

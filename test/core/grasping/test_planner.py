@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from grasp_test_helpers import box_cloud
 
 import voxafford_core.grasping.planner as planner_module
 from voxafford_core.grasping.ik import PANDA_READY_Q
@@ -11,31 +12,13 @@ from voxafford_core.grasping.trajectory import JointTrajectoryData, check_limits
 READY = np.asarray(PANDA_READY_Q)
 
 
-def _box_cloud(lo, hi, spacing=0.003, seed=0):
-    """Points on the surface of an axis-aligned box, with 1 mm noise."""
-    rng = np.random.default_rng(seed)
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    pts = []
-    for axis in range(3):
-        for side in (lo[axis], hi[axis]):
-            others = [a for a in range(3) if a != axis]
-            g = np.meshgrid(
-                *[np.arange(lo[a], hi[a] + 1e-9, spacing) for a in others], indexing="ij"
-            )
-            face = np.zeros((g[0].size, 3))
-            face[:, others[0]], face[:, others[1]], face[:, axis] = g[0].ravel(), g[1].ravel(), side
-            pts.append(face)
-    pts = np.vstack(pts)
-    return pts + rng.normal(scale=0.001, size=pts.shape)
-
-
 @pytest.fixture(scope="module")
 def planner() -> GraspPlanner:
     return GraspPlanner(GraspPlannerConfig())
 
 
 def _bar(x0=0.45, x1=0.60):
-    return _box_cloud([x0, -0.0075, 0.04], [x1, 0.0075, 0.05])
+    return box_cloud([x0, -0.0075, 0.04], [x1, 0.0075, 0.05])
 
 
 def test_plan_succeeds_with_checked_trajectories(planner):
@@ -67,7 +50,7 @@ def test_empty_mask_is_no_grasp(planner):
 
 
 def test_ungraspable_region_is_no_grasp(planner):
-    pts = _box_cloud([0.45, -0.05, 0.0], [0.55, 0.05, 0.10], spacing=0.005)
+    pts = box_cloud([0.45, -0.05, 0.0], [0.55, 0.05, 0.10], spacing=0.005)
     plan = planner.plan(pts, np.ones(len(pts), bool), READY)
     assert not plan.success and plan.stage == "candidates"
     assert "no grasp found" in plan.message and "wider than the stroke" in plan.message
