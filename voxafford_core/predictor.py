@@ -14,10 +14,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from voxafford_core import DEFAULT_CHECKPOINT
 from voxafford_core.modeling.voxafford import SceneEncoding, VoxAfford
 from voxafford_core.point_ops import farthest_point_sample, nearest_neighbor_map
-
-DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "small"
 
 
 class AffordancePredictor:

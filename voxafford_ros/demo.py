@@ -17,7 +17,7 @@ from pathlib import Path
 
 from msg_adapters.geometry import pose_to_matrix
 from msg_adapters.point_cloud2 import cloud_to_xyz, read_field
-from voxafford_core.predictor import DEFAULT_CHECKPOINT
+from voxafford_core import DEFAULT_CHECKPOINT
 from voxafford_core.scene_figure import save_pick_figure
 from voxafford_ros.launch import SimPickSession
 

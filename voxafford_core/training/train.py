@@ -91,6 +91,24 @@ def _stack_points(
 # ------------------------------------------------------------------------------------ stage 0
 
 
+def _pretrain_spec(
+    name: str, index: int, module, steps: int, batch_size: int, lr: float, compute
+) -> StageSpec:
+    """A stage-0 pretraining run of ``module`` (no language-model loss, 10 warm-up steps)."""
+    return StageSpec(
+        name=name,
+        index=index,
+        module=module,
+        params=list(module.parameters()),
+        config=StageConfig(
+            steps=steps, batch_size=batch_size, lr=lr, warmup_steps=10, lambda_ce=0.0
+        ),
+        compute=compute,
+        state=lambda: _tensor_state(module),
+        load_state=lambda d: _load_module_state(module, d, f"{name} state"),
+    )
+
+
 def stage0_specs(cfg: TrainConfig, model, accelerator) -> list[StageSpec]:
     """The VQVAE and PointBERT pretraining stages (either can be switched off by 0 steps)."""
     s0 = cfg.stage0
@@ -124,21 +142,14 @@ def stage0_specs(cfg: TrainConfig, model, accelerator) -> list[StageSpec]:
             return loss, {"occ_iou": float(iou)}
 
         specs.append(
-            StageSpec(
-                name="stage0_vqvae",
-                index=0,
-                module=recon,
-                params=list(recon.parameters()),
-                config=StageConfig(
-                    steps=s0.vqvae_steps,
-                    batch_size=s0.vqvae_batch_size,
-                    lr=s0.vqvae_lr,
-                    warmup_steps=10,
-                    lambda_ce=0.0,
-                ),
-                compute=vq_compute,
-                state=lambda: _tensor_state(recon),
-                load_state=lambda d: _load_module_state(recon, d, "stage0_vqvae state"),
+            _pretrain_spec(
+                "stage0_vqvae",
+                0,
+                recon,
+                s0.vqvae_steps,
+                s0.vqvae_batch_size,
+                s0.vqvae_lr,
+                vq_compute,
             )
         )
     if s0.pointbert_steps:
@@ -163,21 +174,14 @@ def stage0_specs(cfg: TrainConfig, model, accelerator) -> list[StageSpec]:
             return loss, {"acc": float((logits.argmax(-1) == labels).float().mean())}
 
         specs.append(
-            StageSpec(
-                name="stage0_pointbert",
-                index=10,
-                module=clf,
-                params=list(clf.parameters()),
-                config=StageConfig(
-                    steps=s0.pointbert_steps,
-                    batch_size=s0.pointbert_batch_size,
-                    lr=s0.pointbert_lr,
-                    warmup_steps=10,
-                    lambda_ce=0.0,
-                ),
-                compute=pb_compute,
-                state=lambda: _tensor_state(clf),
-                load_state=lambda d: _load_module_state(clf, d, "stage0_pointbert state"),
+            _pretrain_spec(
+                "stage0_pointbert",
+                10,
+                clf,
+                s0.pointbert_steps,
+                s0.pointbert_batch_size,
+                s0.pointbert_lr,
+                pb_compute,
             )
         )
     return specs
