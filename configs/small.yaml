@@ -7,7 +7,7 @@ llm_max_layers: 8        # speed knob: 30 layers cost ~4x more per step on this 
 num_points: 1024         # the predictor resamples any cloud to this many points (FPS)
 model_seed: 0
 data_dir: /tmp/vtrain/data_seed1
-output_dir: /tmp/vtrain/run_small
+output_dir: /tmp/vtrain/final_full
 seed: 0
 include_partial: true
 mixed_precision: "no"    # bf16 autocast was ~9x slower than fp32 on this CPU (no AVX512-BF16)
@@ -20,18 +20,22 @@ stage0:
   pointbert_steps: 150
   pointbert_batch_size: 16
   pointbert_lr: 0.001
-stage1:
-  steps: 100
-  batch_size: 4
+stage1:                  # part segmentation: f_PB, f_AFD and the query adapters (LLM frozen)
+  steps: 150
+  batch_size: 2          # shapes per step ...
+  queries_per_shape: 4   # ... each asked for up to 4 of its parts
   lr: 0.001
+  llm_lr_scale: 0.5
   warmup_steps: 10
   lambda_ce: 0.0
   lambda_bce: 2.0
-  lambda_dice: 0.5
+  lambda_dice: 1.0
 stage2:
-  steps: 400
-  batch_size: 4
+  steps: 700
+  batch_size: 2
+  queries_per_shape: 4   # up to 4 affordances of each shape in one step
   lr: 0.001
+  llm_lr_scale: 0.5      # LoRA, <AFF_j> embeddings and scene projector at half the rate
   warmup_steps: 20
   lambda_ce: 1.0
   lambda_bce: 2.0

@@ -22,7 +22,6 @@ from typing import Any
 import torch
 from torch import nn
 
-from voxafford_core.modeling.common import MLP
 from voxafford_core.modeling.config import (
     AblationConfig,
     DecoderConfig,
@@ -40,7 +39,7 @@ from voxafford_core.modeling.language_model import AffordanceLanguageModel
 from voxafford_core.modeling.point_backbone import PointTransformer
 from voxafford_core.modeling.point_encoder import PointBERT, load_ulip2_pointbert
 from voxafford_core.modeling.propagation import AffordancePrompt, FeatureInjection
-from voxafford_core.modeling.voxafford import SceneProjector, VoxAfford
+from voxafford_core.modeling.voxafford import SceneProjector, TokenProjection, VoxAfford
 from voxafford_core.modeling.voxel_encoder import VoxelVQVAEEncoder, load_shapellm_vqvae_encoder
 
 _CHATML_PREAMBLE = (
@@ -363,7 +362,7 @@ def _build(config: VoxAffordConfig) -> VoxAfford:
             voxel_dim=config.voxel_encoder.channels[2],
             hidden=hidden,
         ),
-        token_projection=MLP(in_dim=hidden, hidden_dim=hidden, out_dim=d),
+        token_projection=TokenProjection(hidden=hidden, dim=d),
         fusion=VoxelTokenFusion(
             config=config.fusion,
             dim=d,

@@ -36,6 +36,14 @@ class VoxelMemory:
             valid=[m.expand(batch, -1) for m in self.valid],
         )
 
+    def select(self, index: torch.Tensor) -> VoxelMemory:
+        """The memories of scenes ``index (Q,)``, e.g. one row per query of a batch of scenes."""
+        return VoxelMemory(
+            keys=[k.index_select(0, index) for k in self.keys],
+            values=[v.index_select(0, index) for v in self.values],
+            valid=[m.index_select(0, index) for m in self.valid],
+        )
+
 
 class CompatibilityGate(nn.Module):
     """Eq. (2): a scalar gate per token from the token and its retrieved geometry.

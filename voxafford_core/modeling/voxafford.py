@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
+from voxafford_core.modeling.common import MLP
 from voxafford_core.modeling.config import VoxAffordConfig
 from voxafford_core.modeling.decoder import AffordanceDecoder
 from voxafford_core.modeling.fusion import VoxelMemory, VoxelTokenFusion
@@ -24,8 +25,21 @@ from voxafford_core.point_ops import normalize_unit_sphere, sample_voxel_feature
 
 # Which top-level parts each training stage updates (paper Sec. 3.3). The point encoder, the
 # VQVAE encoder and the LLM's base weights are never trained.
+# Stage 1 fits f_PB and f_AFD with the LLM backbone, PointBERT and the VQVAE frozen, and also
+# the small adapters that carry a part query from the frozen LLM to f_AFD (LoRA, the <AFF_j>
+# embeddings, the scene and token projections, the affordance prompt): through frozen random
+# maps the query barely reaches the decoder, which then learns one mask for every part.
+# The voxel-token fusion is left to stage 2.
 STAGE_GROUPS: dict[int, tuple[str, ...]] = {
-    1: ("point_backbone", "decoder"),
+    1: (
+        "lora",
+        "aff_tokens",
+        "scene_projector",
+        "token_projection",
+        "propagation",
+        "point_backbone",
+        "decoder",
+    ),
     2: (
         "lora",
         "aff_tokens",
@@ -65,6 +79,19 @@ class SceneEncoding:
     prefix: torch.Tensor
     prefix_cache: list[tuple[torch.Tensor, torch.Tensor]] | None = None
 
+    def select(self, index: torch.Tensor) -> SceneEncoding:
+        """Scenes ``index (Q,)`` of this batch, one row per query (no prefix cache)."""
+        if self.prefix_cache is not None:
+            raise ValueError("select() works on uncached encodings (cache_prefix=False)")
+        return SceneEncoding(
+            points=self.points.index_select(0, index),
+            centre=self.centre.index_select(0, index),
+            scale=self.scale.index_select(0, index),
+            features=self.features.index_select(0, index),
+            memory=self.memory.select(index),
+            prefix=self.prefix.index_select(0, index),
+        )
+
 
 class SceneProjector(nn.Module):
     """Projects scene tokens into the LLM embedding space: point tokens and/or voxel tokens."""
@@ -92,6 +119,38 @@ class SceneProjector(nn.Module):
         return torch.cat(parts, dim=1)
 
 
+class TokenProjection(nn.Module):
+    """The affordance-token states of the LLM ``(B, K, H)`` -> T ``(B, K, D)``.
+
+    The states are standardised per channel before the MLP, with statistics measured once on
+    training queries (:meth:`calibrate`, a data-dependent initialisation): in a pretrained LLM
+    a few channels carry large activations that are the same for every query, and through a
+    randomly initialised projection they drown the part of the state that depends on the
+    query. Until calibrated the standardisation is the identity.
+    """
+
+    def __init__(self, *, hidden: int, dim: int) -> None:
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(hidden))
+        self.register_buffer("inv_std", torch.ones(hidden))
+        self.register_buffer("calibrated", torch.zeros((), dtype=torch.bool))
+        self.mlp = MLP(in_dim=hidden, hidden_dim=hidden, out_dim=dim)
+
+    @torch.no_grad()
+    def calibrate(self, states: torch.Tensor, eps: float = 1e-3) -> None:
+        """Set the per-channel mean and scale from sample states ``(..., H)``."""
+        flat = states.detach().reshape(-1, states.shape[-1]).float()
+        if flat.shape[0] < 2 or not torch.isfinite(flat).all():
+            raise ValueError("calibrate needs at least two finite token states")
+        self.mean.copy_(flat.mean(0))
+        self.inv_std.copy_(1.0 / (flat.std(0) + eps * flat.std(0).mean() + 1e-6))
+        self.calibrated.fill_(True)
+
+    def forward(self, states: torch.Tensor) -> torch.Tensor:
+        x = (states - self.mean.to(states.dtype)) * self.inv_std.to(states.dtype)
+        return self.mlp(x)
+
+
 class VoxAfford(nn.Module):
     """The VoxAfford model; build it with :func:`voxafford_core.build.build_voxafford`."""
 
@@ -103,7 +162,7 @@ class VoxAfford(nn.Module):
         language_model: AffordanceLanguageModel,
         voxel_encoder: VoxelVQVAEEncoder,
         scene_projector: SceneProjector,
-        token_projection: nn.Module,
+        token_projection: TokenProjection,
         fusion: VoxelTokenFusion,
         prompt: AffordancePrompt,
         injection: FeatureInjection,
@@ -248,6 +307,24 @@ class VoxAfford(nn.Module):
             prefix_cache=cache,
         )
 
+    @torch.no_grad()
+    def calibrate_token_projection(
+        self, points: torch.Tensor, instructions: Sequence[str], scene_index: torch.Tensor
+    ) -> bool:
+        """Measure the standardisation of :class:`TokenProjection` on training queries
+        (``points (B, N, 3)``, one scene index per instruction), once; returns whether it ran."""
+        if bool(self.token_projection.calibrated):
+            return False
+        scene = self.encode_scene(points).select(scene_index.to(points.device))
+        suffix = self.language_model.suffix_batch(
+            list(instructions), truncate_after_aff=True, device=points.device
+        )
+        hidden, _ = self.affordance_tokens(scene, suffix)
+        self.token_projection.calibrate(
+            self.language_model.gather_aff(hidden, suffix.aff_positions)
+        )
+        return True
+
     # ----------------------------------------------------------------------------- query
     def affordance_tokens(
         self, scene: SceneEncoding, suffix: SuffixBatch
@@ -318,15 +395,29 @@ class VoxAfford(nn.Module):
         instructions: Sequence[str],
         answers: Sequence[str] | None = None,
         labels_text: bool = True,
+        scene_index: torch.Tensor | None = None,
     ) -> VoxAffordOutput:
-        """Training API: ``points (B, N, 3)``, one instruction per object -> ``VoxAffordOutput``.
+        """Training API: ``points (B, N, 3)`` and instructions -> ``VoxAffordOutput``.
 
-        ``lm_loss`` is the answer cross-entropy when ``labels_text`` (answers default to
-        :func:`default_answer`); otherwise ``None`` and the suffix stops at the last AFF token.
+        One instruction per object, or with ``scene_index (Q,)`` (long, values in ``[0, B)``)
+        ``Q`` instructions over the ``B`` objects, each scene encoded once: several
+        affordances of one shape in a batch. ``lm_loss`` is the answer cross-entropy when
+        ``labels_text`` (answers default to :func:`default_answer`); otherwise ``None`` and the
+        suffix stops at the last AFF token.
         """
-        if len(instructions) != points.shape[0]:
-            raise ValueError(
-                f"got {points.shape[0]} point clouds but {len(instructions)} instructions"
-            )
+        b = points.shape[0]
+        if scene_index is None:
+            if len(instructions) != b:
+                raise ValueError(f"got {b} point clouds but {len(instructions)} instructions")
+        else:
+            if scene_index.dim() != 1 or len(scene_index) != len(instructions):
+                raise ValueError(
+                    f"scene_index must be (Q,), one entry per instruction "
+                    f"({len(instructions)}), got {tuple(scene_index.shape)}"
+                )
+            if len(scene_index) and (int(scene_index.min()) < 0 or int(scene_index.max()) >= b):
+                raise ValueError(f"scene_index values must lie in [0, {b}), got {scene_index}")
         scene = self.encode_scene(points)
+        if scene_index is not None:
+            scene = scene.select(scene_index.to(points.device))
         return self.decode(scene, instructions, answers, labels_text=labels_text)

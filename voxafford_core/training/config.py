@@ -54,12 +54,22 @@ class StageConfig:
     """One optimisation stage of the VoxAfford model (stage 1 or stage 2)."""
 
     steps: int = param(100, description="optimizer steps (0 skips the stage)")
-    batch_size: int = param(4, description="samples per step and process")
+    batch_size: int = param(4, description="point clouds per step and process")
+    queries_per_shape: int = param(
+        4,
+        description="queries (parts or affordances) of each point cloud in a step; several "
+        "queries of one shape make the decoder depend on the query, not on the shape alone",
+    )
     lr: float = param(3e-4, description="peak AdamW learning rate")
     weight_decay: float = param(0.0, description="AdamW weight decay")
     warmup_steps: int = param(10, description="linear warm-up steps, then cosine decay to lr_min")
     lr_min_ratio: float = param(0.1, description="final learning rate as a fraction of lr")
     grad_clip: float = param(1.0, description="gradient-norm clip (0 disables)")
+    llm_lr_scale: float = param(
+        1.0,
+        description="learning rate of the LLM-side groups (LoRA, <AFF_j> embeddings, scene "
+        "projector) as a fraction of lr",
+    )
     lambda_ce: float = param(1.0, description="weight of the answer cross-entropy (stage 2)")
     lambda_bce: float = param(2.0, description="weight of the per-point BCE")
     lambda_dice: float = param(0.5, description="weight of the dice loss")
@@ -70,11 +80,13 @@ class StageConfig:
         if self.steps < 0:
             raise ValueError(f"{owner}.steps must be >= 0, got {self.steps}")
         check_positive(owner, "batch_size", self.batch_size)
+        check_positive(owner, "queries_per_shape", self.queries_per_shape)
         check_positive(owner, "lr", self.lr)
         if self.warmup_steps < 0:
             raise ValueError(f"{owner}.warmup_steps must be >= 0, got {self.warmup_steps}")
         check_range(owner, "lr_min_ratio", self.lr_min_ratio, 0.0, 1.0)
         check_positive(owner, "pos_weight", self.pos_weight)
+        check_positive(owner, "llm_lr_scale", self.llm_lr_scale)
         for name in ("weight_decay", "grad_clip", "lambda_ce", "lambda_bce", "lambda_dice"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{owner}.{name} must be >= 0, got {getattr(self, name)}")

@@ -12,6 +12,7 @@ so a resumed run sees exactly the batches it would have seen without stopping.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,11 +43,13 @@ class Cloud:
 
 @dataclass
 class SegItem:
-    """A text query and its binary mask ``target (N,)`` over ``points (N, 3)``."""
+    """A text query and its binary mask ``target (N,)`` over ``points (N, 3)``; items of one
+    shape share ``group``."""
 
     points: np.ndarray
     instruction: str
     target: np.ndarray
+    group: int = 0
 
 
 def _require_dir(path: Path, what: str) -> Path:
@@ -86,7 +89,7 @@ def stage1_items(data_dir: str | Path, seed: int = 0) -> list[SegItem]:
             name = s.part_names[int(pid)] if s.part_names else f"part {int(pid)}"
             template = PART_TEMPLATES[int(rng.integers(len(PART_TEMPLATES)))]
             text = template.format(part=name.replace("_", " "), object=object_phrase(s.category))
-            items.append(SegItem(s.points, text, (s.part_ids == pid).astype(np.float32)))
+            items.append(SegItem(s.points, text, (s.part_ids == pid).astype(np.float32), i))
     return items
 
 
@@ -104,6 +107,19 @@ def stage2_dataset(
             f"{root}: affordances {unknown} are not in the closed set {list(AFFORDANCES)}"
         )
     return AffordanceDataset(samples, AffordanceDatasetConfig(vocabulary="closed", seed=seed))
+
+
+def group_items(keys: Sequence) -> list[np.ndarray]:
+    """Indices of the items that share a key (one shape, one view), in first-seen order."""
+    groups: dict = {}
+    for i, k in enumerate(keys):
+        groups.setdefault(k, []).append(i)
+    return [np.asarray(v, dtype=np.int64) for v in groups.values()]
+
+
+def affordance_groups(dataset: AffordanceDataset) -> list[np.ndarray]:
+    """The items of each (shape, view) of ``dataset``: every affordance of one point cloud."""
+    return group_items([(s.source, s.shape_id, s.view) for s in dataset.samples])
 
 
 def batch_indices(

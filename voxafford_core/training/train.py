@@ -32,7 +32,9 @@ from voxafford_core.data.shapes import CATEGORIES
 from voxafford_core.point_ops import normalize_unit_sphere, voxelize
 from voxafford_core.training.config import STAGES, StageConfig, TrainConfig, load_config
 from voxafford_core.training.data import (
+    affordance_groups,
     batch_indices,
+    group_items,
     stage0_clouds,
     stage1_items,
     stage2_dataset,
@@ -47,6 +49,7 @@ from voxafford_core.training.pretrain import (
 from voxafford_core.training.trainer import STATE_DIR, JsonLog, StageSpec, run_stage
 
 MODEL_DIR = "model"
+CALIBRATION_SHAPES = 16  # shapes whose queries calibrate the token projection (TokenProjection)
 
 
 def make_accelerator(cfg: TrainConfig):
@@ -196,14 +199,17 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
     num = model.config.num_points
     if stage == 1:
         items = _trim(stage1_items(cfg.data_dir, seed=cfg.seed), cfg.max_samples)
-        n_items = len(items)
+        groups = group_items([it.group for it in items])
 
         def fetch(i):
             it = items[i]
             return it.points, it.instruction, it.target
+
     else:
         dataset = stage2_dataset(cfg.data_dir, include_partial=cfg.include_partial, seed=cfg.seed)
-        n_items = min(len(dataset), cfg.max_samples) if cfg.max_samples else len(dataset)
+        if cfg.max_samples:
+            dataset.samples = dataset.samples[: cfg.max_samples]
+        groups = affordance_groups(dataset)
 
         def fetch(i):
             it = dataset[i]
@@ -211,17 +217,39 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
 
     score_text = stage == 2 and sc.lambda_ce > 0
 
+    def draw(picked, gen):
+        """Points ``(B, num, 3)``, instructions, targets ``(Q, num)`` and scene index ``(Q,)``."""
+        clouds, instructions, targets, scene_index = [], [], [], []
+        for j, g in enumerate(picked):
+            members = groups[int(g)]
+            order = torch.randperm(len(members), generator=gen)[: sc.queries_per_shape]
+            rows = [fetch(int(members[int(k)])) for k in order]
+            clouds.append(rows[0][0])
+            for r in rows:
+                instructions.append(r[1])
+                targets.append(np.asarray(r[2], dtype=np.float32))
+                scene_index.append(j)
+        pts, picks = _stack_points(clouds, num, gen)
+        target = torch.stack([torch.from_numpy(t)[picks[j]] for t, j in zip(targets, scene_index)])
+        return pts, instructions, target, torch.tensor(scene_index)
+
     def compute(module, step, gen):
-        idx = batch_indices(
-            n_items, sc.batch_size, step, seed=cfg.seed, stage=stage, rank=rank, world=world
+        # A step: batch_size point clouds, and up to queries_per_shape of each one's queries
+        # (its parts or its affordances), so one shape is asked several different things.
+        picked = batch_indices(
+            len(groups), sc.batch_size, step, seed=cfg.seed, stage=stage, rank=rank, world=world
         )
-        rows = [fetch(int(i)) for i in idx]
-        pts, picks = _stack_points([r[0] for r in rows], num, gen)
-        target = torch.stack(
-            [torch.from_numpy(np.asarray(r[2], dtype=np.float32))[p] for r, p in zip(rows, picks)]
+        pts, instructions, target, scene_index = draw(picked, gen)
+        dev = accelerator.device
+        target = target.to(dev)
+        out = module(
+            pts.to(dev),
+            instructions,
+            None,
+            labels_text=score_text,
+            scene_index=scene_index.to(dev),
         )
-        out = module(pts.to(accelerator.device), [r[1] for r in rows], None, labels_text=score_text)
-        losses = mask_losses(out.logits, target.to(accelerator.device), sc.pos_weight)
+        losses = mask_losses(out.logits, target, sc.pos_weight)
         loss = sc.lambda_bce * losses["bce"] + sc.lambda_dice * losses["dice"]
         logs = {k: float(v.detach()) for k, v in losses.items()}
         if score_text and out.lm_loss is not None:
@@ -229,13 +257,33 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
             logs["ce"] = float(out.lm_loss.detach())
         with torch.no_grad():
             pred = torch.sigmoid(out.logits.float()) > 0.4
-            gt = target.to(pred.device) > 0.5
+            gt = target > 0.5
             inter, union = (pred & gt).sum(-1).float(), (pred | gt).sum(-1).float()
             logs["iou"] = float((inter / union.clamp_min(1)).mean())
         return loss, logs
 
+    # The token projection's standardisation, measured once on the same training queries in
+    # every process (a resumed run then restores the measured one with its state).
+    gen = torch.Generator().manual_seed(cfg.seed)
+    calib = np.random.default_rng([cfg.seed, 99]).permutation(len(groups))[:CALIBRATION_SHAPES]
+    was_training = model.training
+    model.eval()
+    pts, instructions, _, scene_index = draw(calib, gen)
+    if model.calibrate_token_projection(pts.to(accelerator.device), instructions, scene_index):
+        accelerator.print(
+            f"[stage{stage}] token projection calibrated: {len(instructions)} queries"
+        )
+    model.train(was_training)
     model.freeze_for_stage(stage)
     params = [p for p in model.parameters() if p.requires_grad]
+    llm_side = ("lora", "aff_tokens", "scene_projector")
+    lr_scales = {
+        id(p): sc.llm_lr_scale
+        for group, named in model.parameter_groups().items()
+        if group in llm_side
+        for _, p in named
+        if p.requires_grad
+    }
 
     def load(d):
         model.load_trainable_state_dict(d, source=f"stage{stage} state")
@@ -249,6 +297,7 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
         compute=compute,
         state=model.trainable_state_dict,
         load_state=load,
+        lr_scales=lr_scales,
     )
 
 

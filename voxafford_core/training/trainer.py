@@ -13,7 +13,7 @@ import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -47,7 +47,8 @@ class StageSpec:
 
     ``compute(module, step, generator)`` returns ``(loss, logs)``; ``module`` is the prepared
     (possibly DDP-wrapped) ``module``. ``state()`` / ``load_state(d)`` give and restore what
-    the stage changes, as a flat tensor dict.
+    the stage changes, as a flat tensor dict. ``lr_scales`` optionally maps some of ``params``
+    (by identity) to a factor on the stage's learning rate.
     """
 
     name: str
@@ -58,6 +59,14 @@ class StageSpec:
     compute: Callable[[nn.Module, int, torch.Generator], tuple[torch.Tensor, dict[str, float]]]
     state: Callable[[], dict[str, torch.Tensor]]
     load_state: Callable[[dict[str, torch.Tensor]], None]
+    lr_scales: dict[int, float] = field(default_factory=dict)
+
+    def param_groups(self) -> list[dict]:
+        """AdamW parameter groups, one per learning-rate factor, in a fixed order."""
+        by_scale: dict[float, list[nn.Parameter]] = {}
+        for p in self.params:
+            by_scale.setdefault(self.lr_scales.get(id(p), 1.0), []).append(p)
+        return [{"params": ps, "lr_scale": s} for s, ps in sorted(by_scale.items())]
 
 
 class JsonLog:
@@ -119,7 +128,7 @@ def run_stage(
     from tqdm import tqdm
 
     cfg = spec.config
-    optimizer = torch.optim.AdamW(spec.params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    optimizer = torch.optim.AdamW(spec.param_groups(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     start = 0
     resumed = load_state(stage_dir / STATE_DIR)
     if resumed is not None:
@@ -149,7 +158,7 @@ def run_stage(
             step, lr=cfg.lr, steps=cfg.steps, warmup=cfg.warmup_steps, min_ratio=cfg.lr_min_ratio
         )
         for group in optimizer.param_groups:
-            group["lr"] = lr
+            group["lr"] = lr * group.get("lr_scale", 1.0)
         module.train()
         loss, logs = spec.compute(module, step, generator)
         accelerator.backward(loss)

@@ -83,16 +83,44 @@ def test_stage2_gradients_reach_every_trainable_part_and_no_frozen_one():
     }
 
 
-def test_stage1_trains_backbone_and_decoder_only():
+def test_stage1_trains_backbone_decoder_and_query_adapters_not_fusion_or_backbones():
     model = tiny()
     params = _grads(model, 1)
+    groups = {model._group_of(n) for n, p in params.items() if p.requires_grad}
+    assert groups == {
+        "lora",
+        "aff_tokens",
+        "scene_projector",
+        "token_projection",
+        "propagation",
+        "point_backbone",
+        "decoder",
+    }
     for n, p in params.items():
-        if n.startswith(("point_backbone.", "decoder.")):
-            assert p.requires_grad and p.grad is not None and p.grad.abs().sum() > 0, n
+        if model._group_of(n) in groups:
+            assert p.grad is not None and p.grad.abs().sum() > 0, f"no gradient reached {n}"
         else:
             assert not p.requires_grad and p.grad is None, n
+    assert not any(p.requires_grad for n, p in params.items() if n.startswith("fusion."))
     with pytest.raises(ValueError, match="stage"):
         model.freeze_for_stage(3)
+
+
+def test_scene_index_runs_many_queries_over_each_scene_as_if_separately():
+    model = tiny().eval()
+    pts = cloud(2)
+    texts = ["grasp the mug", "pour", "cut it", "open"]
+    index = torch.tensor([0, 0, 1, 1])
+    with torch.no_grad():
+        grouped = model(pts, texts, labels_text=False, scene_index=index).logits
+        single = model(pts[index], texts, labels_text=False).logits
+    assert grouped.shape == (4, pts.shape[1])
+    assert torch.allclose(grouped, single, atol=1e-5)
+    assert not torch.allclose(grouped[0], grouped[2])
+    with pytest.raises(ValueError, match="scene_index"):
+        model(pts, texts, labels_text=False, scene_index=torch.tensor([0, 1]))
+    with pytest.raises(ValueError, match=r"\[0, 2\)"):
+        model(pts, texts, labels_text=False, scene_index=torch.tensor([0, 1, 2, 0]))
 
 
 def _run_with_hooks(model, points, text="grasp the mug"):
@@ -234,3 +262,29 @@ def test_single_pass_and_generate_give_the_same_token_states():
     # Unforced, the random model does not emit all K tokens: generate reports that.
     _, none_states = lm.generate(scene.prefix_cache, query, max_new_tokens=4)
     assert none_states is None
+
+
+def test_token_projection_calibration_standardises_the_states_once():
+    model = tiny().eval()
+    proj = model.token_projection
+    assert not bool(proj.calibrated)
+    pts = cloud(2)
+    texts = ["grasp the mug", "pour", "cut it", "open"]
+    index = torch.tensor([0, 0, 1, 1])
+    assert model.calibrate_token_projection(pts, texts, index)
+    scene = model.encode_scene(pts).select(index)
+    suffix = model.language_model.suffix_batch(texts, truncate_after_aff=True)
+    with torch.no_grad():
+        hidden, _ = model.affordance_tokens(scene, suffix)
+        states = model.language_model.gather_aff(hidden, suffix.aff_positions).flatten(0, 1)
+        z = (states - proj.mean) * proj.inv_std
+    assert torch.allclose(z.mean(0), torch.zeros_like(z[0]), atol=1e-4)
+    assert z.std(0).mean() == pytest.approx(1.0, abs=0.05)
+    # Once calibrated it stays, and the statistics travel in the trainable state.
+    mean = proj.mean.clone()
+    assert not model.calibrate_token_projection(pts[:1], ["pour", "grasp"], torch.tensor([0, 0]))
+    assert torch.equal(proj.mean, mean)
+    state = model.trainable_state_dict()
+    assert {"token_projection.mean", "token_projection.inv_std"} <= set(state)
+    with pytest.raises(ValueError, match="finite"):
+        proj.calibrate(torch.full((4, proj.mean.shape[0]), float("nan")))

@@ -9,7 +9,9 @@ import torch
 from voxafford_core.data.affordances import AFFORDANCES
 from voxafford_core.data.shapes import CATEGORIES
 from voxafford_core.training.data import (
+    affordance_groups,
     batch_indices,
+    group_items,
     stage0_clouds,
     stage1_items,
     stage2_dataset,
@@ -61,7 +63,19 @@ def test_stage_items_from_generated_data(mini_data):
     for it in items:
         assert it.target.shape == (2048,) and 0 < it.target.sum() < 2048
         assert it.instruction.endswith((".", "?"))
+    groups = group_items([it.group for it in items])
+    assert len(groups) == 4 and sum(len(g) for g in groups) == len(items)
+    for g in groups:
+        assert all(np.array_equal(items[g[0]].points, items[i].points) for i in g)
+        # The parts of one shape partition its points.
+        assert np.array_equal(sum(items[i].target for i in g), np.ones(2048, dtype=np.float32))
     ds = stage2_dataset(mini_data)
+    agroups = affordance_groups(ds)
+    assert sum(len(g) for g in agroups) == len(ds) and max(len(g) for g in agroups) > 1
+    for g in agroups:
+        first = ds.samples[g[0]]
+        assert all(np.array_equal(first.points, ds.samples[i].points) for i in g)
+        assert len({ds.samples[i].affordance for i in g}) == len(g)
     assert len(ds) > 0 and {ds[i]["affordance"] for i in range(len(ds))} <= set(AFFORDANCES)
     assert len(stage2_dataset(mini_data, include_partial=False)) < len(ds)
     with pytest.raises(FileNotFoundError, match="generate"):

@@ -41,6 +41,7 @@ def _cfg(data, out, *extra):
             "stage2.steps=4",
             "stage2.batch_size=2",
             "stage2.warmup_steps=1",
+            "stage2.llm_lr_scale=0.25",
             *extra,
         ],
     )
@@ -76,17 +77,30 @@ def test_stages_change_what_they_train(full_run):
     changed = lambda a, b, prefix: any(  # noqa: E731
         not torch.equal(a[k], b[k]) for k in a if k.startswith(prefix)
     )
-    # Stage 1 trains f_PB and f_AFD only; the encoders and LoRA stay as stage 0 left them.
+    # Stage 1 trains f_PB, f_AFD and the query adapters (LoRA, projections, prompt); the
+    # encoders and the voxel-token fusion stay as stage 0 left them.
     assert changed(s0, s1, "point_backbone.") and changed(s0, s1, "decoder.")
+    assert changed(s0, s1, "token_projection.") and changed(s0, s1, "prompt.")
+    assert any(not torch.equal(s0[k], s1[k]) for k in s0 if "lora_B" in k)
     assert not changed(s0, s1, "voxel_encoder.") and not changed(s0, s1, "point_encoder.")
-    assert not changed(s0, s1, "fusion.") and not any(
-        not torch.equal(s0[k], s1[k]) for k in s0 if "lora_" in k
-    )
-    # Stage 2 adds LoRA and fusion; the frozen encoders do not move.
+    assert not changed(s0, s1, "fusion.")
+    # Stage 2 adds the fusion; the frozen encoders do not move.
     assert changed(s1, s2, "fusion.") and any(
         not torch.equal(s1[k], s2[k]) for k in s1 if "lora_B" in k
     )
     assert not changed(s1, s2, "voxel_encoder.") and not changed(s1, s2, "point_encoder.")
+
+
+def test_llm_side_groups_get_their_learning_rate_factor(full_run):
+    out, _ = full_run
+    optim = torch.load(out / "stage2" / "state" / "optimizer.pt", weights_only=True)
+    groups = {g["lr_scale"]: g for g in optim["param_groups"]}
+    assert set(groups) == {0.25, 1.0}
+    assert groups[0.25]["lr"] == pytest.approx(0.25 * groups[1.0]["lr"])
+    assert groups[1.0]["lr"] > 0
+    # One stage-1 group only: its factor defaults to 1.
+    optim1 = torch.load(out / "stage1" / "state" / "optimizer.pt", weights_only=True)
+    assert [g["lr_scale"] for g in optim1["param_groups"]] == [1.0]
 
 
 def test_stage0_pretrains_the_encoders(full_run, mini_data):
