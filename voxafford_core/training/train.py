@@ -5,7 +5,8 @@
 
 - stage 0: pretrain the encoders without pretrained weights here (VQVAE: occupancy
   reconstruction; PointBERT: category classification), then freeze them;
-- stage 1: part-segmentation pretraining of f_PB and f_AFD (everything else frozen);
+- stage 1: part-segmentation pretraining of f_PB and f_AFD, with the adapters that carry a
+  part query to them (LoRA, projections, prompt); LLM backbone, encoders and fusion frozen;
 - stage 2: affordance training of LoRA, fusion, propagation, f_PB and f_AFD with
   λ1 CE + λ2 BCE + λ3 Dice.
 
