@@ -1,5 +1,6 @@
 # The shipped `small` model: SmolLM2-135M-Instruct (first 8 layers, LoRA r=16) + small encoders,
-# trained on a shared 2-core CPU in under an hour. Data: python -m voxafford_core.data.generate
+# sized to train on a shared 2-core CPU in under an hour (not yet giving a usable model: see
+# docs/results.md). Data: python -m voxafford_core.data.generate
 #   --out /tmp/vtrain/data_seed1 --seed 1 --shapes-per-class 20 --val-fraction 0 --views-per-shape 2
 preset: small
 use_fusion: true
@@ -7,7 +8,7 @@ llm_max_layers: 8        # speed knob: 30 layers cost ~4x more per step on this 
 num_points: 1024         # the predictor resamples any cloud to this many points (FPS)
 model_seed: 0
 data_dir: /tmp/vtrain/data_seed1
-output_dir: /tmp/vtrain/final_full
+output_dir: /tmp/vtrain/final7_full
 seed: 0
 include_partial: true
 mixed_precision: "no"    # bf16 autocast was ~9x slower than fp32 on this CPU (no AVX512-BF16)
@@ -20,22 +21,24 @@ stage0:
   pointbert_steps: 150
   pointbert_batch_size: 16
   pointbert_lr: 0.001
-stage1:                  # part segmentation: f_PB, f_AFD and the query adapters (LLM frozen)
-  steps: 150
+stage1:                  # part segmentation of f_PB and f_AFD
+  steps: 1500
+  prompt: part_embedding # a learned prompt per part name (see StageConfig.prompt)
   batch_size: 2          # shapes per step ...
   queries_per_shape: 4   # ... each asked for up to 4 of its parts
   lr: 0.001
-  llm_lr_scale: 0.5
+  query_lr_scale: 0.05
   warmup_steps: 10
   lambda_ce: 0.0
   lambda_bce: 2.0
   lambda_dice: 1.0
 stage2:
   steps: 700
+  frozen_groups: [point_backbone, decoder]  # kept from stage 1: the query path learns to drive them
   batch_size: 2
   queries_per_shape: 4   # up to 4 affordances of each shape in one step
   lr: 0.001
-  llm_lr_scale: 0.5      # LoRA, <AFF_j> embeddings and scene projector at half the rate
+  query_lr_scale: 1.0
   warmup_steps: 20
   lambda_ce: 1.0
   lambda_bce: 2.0

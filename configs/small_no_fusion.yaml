@@ -7,9 +7,9 @@ use_fusion: false
 llm_max_layers: 8
 num_points: 1024
 model_seed: 0
-init_from: /tmp/vtrain/final_full/stage1/model
+init_from: /tmp/vtrain/final7_full/stage1/model
 data_dir: /tmp/vtrain/data_seed1
-output_dir: /tmp/vtrain/final_no_fusion
+output_dir: /tmp/vtrain/final7_no_fusion
 seed: 0
 include_partial: true
 mixed_precision: "no"
@@ -17,10 +17,11 @@ log_every: 10
 save_every: 25
 stage2:
   steps: 700
+  frozen_groups: [point_backbone, decoder]  # kept from stage 1: the query path learns to drive them
   batch_size: 2
   queries_per_shape: 4   # up to 4 affordances of each shape in one step
   lr: 0.001
-  llm_lr_scale: 0.5      # LoRA, <AFF_j> embeddings and scene projector at half the rate
+  query_lr_scale: 1.0
   warmup_steps: 20
   lambda_ce: 1.0
   lambda_bce: 2.0

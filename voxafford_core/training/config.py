@@ -65,10 +65,22 @@ class StageConfig:
     warmup_steps: int = param(10, description="linear warm-up steps, then cosine decay to lr_min")
     lr_min_ratio: float = param(0.1, description="final learning rate as a fraction of lr")
     grad_clip: float = param(1.0, description="gradient-norm clip (0 disables)")
-    llm_lr_scale: float = param(
+    prompt: str = param(
+        "llm",
+        description="stage 1 only: 'llm' (part queries through the LLM path) or "
+        "'part_embedding' (a learned prompt per part: pretrains f_PB and f_AFD to segment "
+        "what a prompt names, as SAM is pretrained before LISA)",
+    )
+    frozen_groups: tuple[str, ...] = param(
+        description="parameter groups this stage leaves as they are, e.g. point_backbone and "
+        "decoder: a stage-2 run then fits only the query path to a decoder pretrained in stage 1",
+        factory=tuple,
+    )
+    query_lr_scale: float = param(
         1.0,
-        description="learning rate of the LLM-side groups (LoRA, <AFF_j> embeddings, scene "
-        "projector) as a fraction of lr",
+        description="learning rate of the query path (LoRA, <AFF_j> embeddings, scene and "
+        "token projections, affordance prompt) as a fraction of lr; small values keep the "
+        "prompts of different queries apart while f_PB and f_AFD learn to read them",
     )
     lambda_ce: float = param(1.0, description="weight of the answer cross-entropy (stage 2)")
     lambda_bce: float = param(2.0, description="weight of the per-point BCE")
@@ -86,7 +98,8 @@ class StageConfig:
             raise ValueError(f"{owner}.warmup_steps must be >= 0, got {self.warmup_steps}")
         check_range(owner, "lr_min_ratio", self.lr_min_ratio, 0.0, 1.0)
         check_positive(owner, "pos_weight", self.pos_weight)
-        check_positive(owner, "llm_lr_scale", self.llm_lr_scale)
+        check_positive(owner, "query_lr_scale", self.query_lr_scale)
+        check_choice(owner, "prompt", self.prompt, ("llm", "part_embedding"))
         for name in ("weight_decay", "grad_clip", "lambda_ce", "lambda_bce", "lambda_dice"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{owner}.{name} must be >= 0, got {getattr(self, name)}")

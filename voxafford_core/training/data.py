@@ -50,6 +50,7 @@ class SegItem:
     instruction: str
     target: np.ndarray
     group: int = 0
+    part: str = ""
 
 
 def _require_dir(path: Path, what: str) -> Path:
@@ -89,7 +90,8 @@ def stage1_items(data_dir: str | Path, seed: int = 0) -> list[SegItem]:
             name = s.part_names[int(pid)] if s.part_names else f"part {int(pid)}"
             template = PART_TEMPLATES[int(rng.integers(len(PART_TEMPLATES)))]
             text = template.format(part=name.replace("_", " "), object=object_phrase(s.category))
-            items.append(SegItem(s.points, text, (s.part_ids == pid).astype(np.float32), i))
+            mask = (s.part_ids == pid).astype(np.float32)
+            items.append(SegItem(s.points, text, mask, i, f"{s.category}/{name}"))
     return items
 
 

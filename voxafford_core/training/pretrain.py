@@ -60,3 +60,30 @@ class PointCategoryClassifier(nn.Module):
         # ULIP/PointBERT's classification feature: class token and max over group tokens.
         feat = torch.cat([tokens[:, 0], tokens[:, 1:].amax(dim=1)], dim=-1)
         return self.head(feat)
+
+
+class PartPromptSegmenter(nn.Module):
+    """Stage-1 part segmentation through f_PB and f_AFD with a learned prompt per part name.
+
+    ``forward(points (B, N, 3), part_ids (Q,), scene_index (Q,))`` -> logits ``(Q, N)``. The
+    prompt of a part is a row of a learned table (LayerNorm-ed, as the affordance prompt is),
+    so the decoder learns to segment what a prompt names before stage 2 teaches the LLM path
+    to produce such prompts, as SAM's decoder is pretrained before LISA maps [SEG] onto it.
+    """
+
+    def __init__(self, *, point_backbone: nn.Module, decoder: nn.Module, num_parts: int, dim: int):
+        super().__init__()
+        self.point_backbone = point_backbone
+        self.decoder = decoder
+        self.part_prompt = nn.Embedding(num_parts, dim)
+        self.norm = nn.LayerNorm(dim)
+
+    def forward(
+        self, points: torch.Tensor, part_ids: torch.Tensor, scene_index: torch.Tensor
+    ) -> torch.Tensor:
+        from voxafford_core.point_ops import normalize_unit_sphere
+
+        pts = normalize_unit_sphere(points)[0]
+        features = self.point_backbone(pts).index_select(0, scene_index)
+        prompt = self.norm(self.part_prompt(part_ids)).unsqueeze(1)
+        return self.decoder(prompt, features, pts.index_select(0, scene_index))

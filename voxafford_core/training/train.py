@@ -43,6 +43,7 @@ from voxafford_core.training.data import (
 )
 from voxafford_core.training.losses import mask_losses
 from voxafford_core.training.pretrain import (
+    PartPromptSegmenter,
     PointCategoryClassifier,
     VoxelReconstruction,
     reconstruction_loss,
@@ -50,6 +51,10 @@ from voxafford_core.training.pretrain import (
 from voxafford_core.training.trainer import STATE_DIR, JsonLog, StageSpec, run_stage
 
 MODEL_DIR = "model"
+# The groups that carry a query to f_AFD. At the same learning rate as f_PB / f_AFD they learn
+# first to make every query's prompt alike (a prompt the decoder cannot read yet only adds
+# noise), within about 25 steps, after which the decoder has nothing left to read.
+QUERY_PATH = ("lora", "aff_tokens", "scene_projector", "token_projection", "propagation")
 CALIBRATION_SHAPES = 16  # shapes whose queries calibrate the token projection (TokenProjection)
 
 
@@ -218,12 +223,16 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
 
     score_text = stage == 2 and sc.lambda_ce > 0
 
+    chosen: list[int] = []  # the items of the last draw
+
     def draw(picked, gen):
         """Points ``(B, num, 3)``, instructions, targets ``(Q, num)`` and scene index ``(Q,)``."""
         clouds, instructions, targets, scene_index = [], [], [], []
+        chosen.clear()
         for j, g in enumerate(picked):
             members = groups[int(g)]
             order = torch.randperm(len(members), generator=gen)[: sc.queries_per_shape]
+            chosen.extend(int(members[int(k)]) for k in order)
             rows = [fetch(int(members[int(k)])) for k in order]
             clouds.append(rows[0][0])
             for r in rows:
@@ -263,6 +272,10 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
             logs["iou"] = float((inter / union.clamp_min(1)).mean())
         return loss, logs
 
+    if stage == 1 and sc.prompt == "part_embedding":
+        return _part_prompt_spec(cfg, model, accelerator, sc, items, groups, draw, chosen)
+    if sc.prompt != "llm":
+        raise ValueError(f"stage{stage}.prompt must be 'llm' (only stage 1 takes part_embedding)")
     # The token projection's standardisation, measured once on the same training queries in
     # every process (a resumed run then restores the measured one with its state).
     gen = torch.Generator().manual_seed(cfg.seed)
@@ -276,12 +289,20 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
         )
     model.train(was_training)
     model.freeze_for_stage(stage)
+    groups_now = model.parameter_groups()
+    unknown = sorted(set(sc.frozen_groups) - set(groups_now))
+    if unknown:
+        raise ValueError(
+            f"stage{stage}.frozen_groups has unknown groups {unknown}; known: {sorted(groups_now)}"
+        )
+    for name in sc.frozen_groups:
+        for _, p in groups_now[name]:
+            p.requires_grad_(False)
     params = [p for p in model.parameters() if p.requires_grad]
-    llm_side = ("lora", "aff_tokens", "scene_projector")
     lr_scales = {
-        id(p): sc.llm_lr_scale
+        id(p): sc.query_lr_scale
         for group, named in model.parameter_groups().items()
-        if group in llm_side
+        if group in QUERY_PATH
         for _, p in named
         if p.requires_grad
     }
@@ -299,6 +320,50 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
         state=model.trainable_state_dict,
         load_state=load,
         lr_scales=lr_scales,
+    )
+
+
+def _part_prompt_spec(cfg, model, accelerator, sc, items, groups, draw, chosen) -> StageSpec:
+    """Stage 1 with a learned prompt per part (``stage1.prompt = part_embedding``)."""
+    parts = sorted({it.part for it in items})
+    part_index = {p: i for i, p in enumerate(parts)}
+    model.freeze_for_stage(1)
+    seg = PartPromptSegmenter(
+        point_backbone=model.point_backbone,
+        decoder=model.decoder,
+        num_parts=len(parts),
+        dim=model.config.decoder.dim,
+    )
+    rank, world = accelerator.process_index, accelerator.num_processes
+
+    def compute(module, step, gen):
+        picked = batch_indices(
+            len(groups), sc.batch_size, step, seed=cfg.seed, stage=1, rank=rank, world=world
+        )
+        pts, _, target, scene_index = draw(picked, gen)
+        dev = accelerator.device
+        ids = torch.tensor([part_index[items[i].part] for i in chosen], device=dev)
+        target = target.to(dev)
+        logits = module(pts.to(dev), ids, scene_index.to(dev))
+        losses = mask_losses(logits, target, sc.pos_weight)
+        loss = sc.lambda_bce * losses["bce"] + sc.lambda_dice * losses["dice"]
+        logs = {k: float(v.detach()) for k, v in losses.items()}
+        with torch.no_grad():
+            pred = torch.sigmoid(logits.float()) > 0.4
+            gt = target > 0.5
+            inter, union = (pred & gt).sum(-1).float(), (pred | gt).sum(-1).float()
+            logs["iou"] = float((inter / union.clamp_min(1)).mean())
+        return loss, logs
+
+    return StageSpec(
+        name="stage1",
+        index=1,
+        module=seg,
+        params=[p for n, p in seg.named_parameters()],
+        config=sc,
+        compute=compute,
+        state=lambda: _tensor_state(seg),
+        load_state=lambda d: _load_module_state(seg, d, "stage1 state"),
     )
 
 

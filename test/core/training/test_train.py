@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -41,7 +42,7 @@ def _cfg(data, out, *extra):
             "stage2.steps=4",
             "stage2.batch_size=2",
             "stage2.warmup_steps=1",
-            "stage2.llm_lr_scale=0.25",
+            "stage2.query_lr_scale=0.25",
             *extra,
         ],
     )
@@ -91,7 +92,7 @@ def test_stages_change_what_they_train(full_run):
     assert not changed(s1, s2, "voxel_encoder.") and not changed(s1, s2, "point_encoder.")
 
 
-def test_llm_side_groups_get_their_learning_rate_factor(full_run):
+def test_query_path_groups_get_their_learning_rate_factor(full_run):
     out, _ = full_run
     optim = torch.load(out / "stage2" / "state" / "optimizer.pt", weights_only=True)
     groups = {g["lr_scale"]: g for g in optim["param_groups"]}
@@ -139,6 +140,60 @@ def test_resume_gives_the_same_weights_as_an_uninterrupted_run(full_run, mini_da
     assert a.keys() == b.keys()
     for k in a:
         assert torch.equal(a[k], b[k]), k
+
+
+def test_stage1_with_part_prompts_pretrains_backbone_and_decoder_only(
+    full_run, mini_data, tmp_path
+):
+    out, _ = full_run
+    run_dir = tmp_path / "parts"
+    (run_dir / "stage0").mkdir(parents=True)
+    shutil.copytree(out / "stage0" / "model", run_dir / "stage0" / "model")
+    cfg = _cfg(
+        mini_data,
+        run_dir,
+        "stage1.prompt=part_embedding",
+        "stage1.steps=3",
+        "stage1.queries_per_shape=3",
+    )
+    run(cfg, stages=[1], progress=False)
+    s0, s1 = _weights(out / "stage0" / "model"), _weights(run_dir / "stage1" / "model")
+    moved = {k.split(".", 1)[0] for k in s0 if not torch.equal(s0[k], s1[k])}
+    assert moved == {"point_backbone", "decoder"}
+    records = [json.loads(line) for line in (run_dir / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in records] == [1, 2, 3]
+    assert all(np.isfinite(r["loss"]) and 0.0 <= r["iou"] <= 1.0 for r in records)
+    state = load_file(str(run_dir / "stage1" / "state" / "weights.safetensors"))
+    assert "part_prompt.weight" in state and "point_backbone.head.weight" in state
+    # Stage 2 can keep the pretrained f_PB / f_AFD and fit only the query path to them.
+    keep = dataclasses.replace(
+        cfg,
+        stage2=dataclasses.replace(
+            cfg.stage2, steps=2, frozen_groups=("point_backbone", "decoder")
+        ),
+    )
+    run(keep, stages=[2], progress=False)
+    s2 = _weights(run_dir / "stage2" / "model")
+    moved2 = {k.split(".", 1)[0] for k in s1 if not torch.equal(s1[k], s2[k])}
+    assert "point_backbone" not in moved2 and "decoder" not in moved2
+    assert {"token_projection", "prompt", "fusion"} <= moved2
+    bad = dataclasses.replace(
+        cfg, stage2=dataclasses.replace(cfg.stage2, frozen_groups=("backbone",))
+    )
+    with pytest.raises(ValueError, match="unknown groups"):
+        run(dataclasses.replace(bad, output_dir=str(tmp_path / "bad")), stages=[2], progress=False)
+    with pytest.raises(ValueError, match="only stage 1"):
+        run(
+            dataclasses.replace(
+                cfg,
+                output_dir=str(tmp_path / "bad2"),
+                stage2=dataclasses.replace(cfg.stage2, prompt="part_embedding"),
+            ),
+            stages=[2],
+            progress=False,
+        )
+    with pytest.raises(ValueError, match="prompt"):
+        load_config(None, ["stage1.prompt=words"])
 
 
 def test_ablation_run_starts_from_another_runs_checkpoint(full_run, mini_data, tmp_path):
