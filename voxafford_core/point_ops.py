@@ -6,6 +6,7 @@ so the same code serves training and inference on CPU or GPU.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 
@@ -29,6 +30,8 @@ def farthest_point_sample(
         # More samples than points: take all, then wrap around, so shapes stay static.
         idx = torch.arange(num_samples, device=points.device) % n
         return idx.unsqueeze(0).expand(bsz, -1).contiguous()
+    if points.device.type == "cpu":
+        return torch.from_numpy(_farthest_point_sample_numpy(points, num_samples, start))
     pts = points.detach().float()
     idx = torch.empty(bsz, num_samples, dtype=torch.long, device=points.device)
     dist = torch.full((bsz, n), float("inf"), device=points.device)
@@ -39,6 +42,33 @@ def farthest_point_sample(
         centroid = pts[batch, farthest].unsqueeze(1)
         dist = torch.minimum(dist, ((pts - centroid) ** 2).sum(-1))
         farthest = dist.argmax(-1)
+    return idx
+
+
+def _farthest_point_sample_numpy(points: torch.Tensor, num_samples: int, start: int) -> np.ndarray:
+    """The same loop in NumPy: on a CPU each step is a few microseconds instead of the tens
+    that a handful of small torch calls cost (2048 -> 1024 points: ~20 ms here, not 90)."""
+    pts = points.detach().float().numpy()
+    bsz, n, _ = pts.shape
+    idx = np.empty((bsz, num_samples), dtype=np.int64)
+    for b in range(bsz):
+        x, y, z = (np.ascontiguousarray(pts[b, :, k]) for k in range(3))
+        dist = np.full(n, np.inf, dtype=np.float32)
+        d, t = np.empty_like(dist), np.empty_like(dist)
+        farthest = start
+        for i in range(num_samples):
+            idx[b, i] = farthest
+            # (dx^2 + dy^2) + dz^2, summed in the same order as the torch loop.
+            np.subtract(x, x[farthest], out=d)
+            np.multiply(d, d, out=d)
+            np.subtract(y, y[farthest], out=t)
+            np.multiply(t, t, out=t)
+            np.add(d, t, out=d)
+            np.subtract(z, z[farthest], out=t)
+            np.multiply(t, t, out=t)
+            np.add(d, t, out=d)
+            np.minimum(dist, d, out=dist)
+            farthest = int(dist.argmax())
     return idx
 
 

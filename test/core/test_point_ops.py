@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from voxafford_core.point_ops import (
@@ -85,3 +86,26 @@ def test_nearest_neighbor_map():
     ref = torch.tensor([[0.0, 0, 0], [1.0, 0, 0]])
     q = torch.tensor([[0.2, 0, 0], [0.9, 0.1, 0], [2.0, 0, 0]])
     assert nearest_neighbor_map(q, ref, chunk=2).tolist() == [0, 1, 1]
+
+
+def _fps_torch_reference(points, k, start=0):
+    bsz, n, _ = points.shape
+    pts = points.float()
+    idx = torch.empty(bsz, k, dtype=torch.long)
+    dist = torch.full((bsz, n), float("inf"))
+    far = torch.full((bsz,), start, dtype=torch.long)
+    rows = torch.arange(bsz)
+    for i in range(k):
+        idx[:, i] = far
+        dist = torch.minimum(dist, ((pts - pts[rows, far].unsqueeze(1)) ** 2).sum(-1))
+        far = dist.argmax(-1)
+    return idx
+
+
+@pytest.mark.parametrize(("n", "k", "start"), [(2048, 1024, 0), (300, 16, 7), (1000, 999, 3)])
+def test_cpu_farthest_point_sampling_matches_the_torch_loop_exactly(n, k, start):
+    pts = torch.randn(2, n, 3, generator=torch.Generator().manual_seed(n)) * 0.4
+    got = farthest_point_sample(pts.requires_grad_(), k, start=start)
+    assert got.dtype == torch.long and got.shape == (2, k)
+    assert torch.equal(got, _fps_torch_reference(pts.detach(), k, start))
+    assert all(len(set(row.tolist())) == k for row in got)
