@@ -197,6 +197,20 @@ def stage0_specs(cfg: TrainConfig, model, accelerator) -> list[StageSpec]:
 
 
 # ------------------------------------------------------------------------------------ stages 1-2
+def _mask_objective(
+    logits: torch.Tensor, target: torch.Tensor, sc: StageConfig
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """λ2 BCE + λ3 Dice of ``logits (Q, N)`` against ``target``, with the logged values
+    (``bce``, ``dice`` and the training IoU at score 0.4)."""
+    losses = mask_losses(logits, target, sc.pos_weight)
+    loss = sc.lambda_bce * losses["bce"] + sc.lambda_dice * losses["dice"]
+    logs = {k: float(v.detach()) for k, v in losses.items()}
+    with torch.no_grad():
+        pred = torch.sigmoid(logits.float()) > 0.4
+        gt = target > 0.5
+        inter, union = (pred & gt).sum(-1).float(), (pred | gt).sum(-1).float()
+        logs["iou"] = float((inter / union.clamp_min(1)).mean())
+    return loss, logs
 
 
 def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
@@ -223,12 +237,10 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
 
     score_text = stage == 2 and sc.lambda_ce > 0
 
-    chosen: list[int] = []  # the items of the last draw
-
     def draw(picked, gen):
-        """Points ``(B, num, 3)``, instructions, targets ``(Q, num)`` and scene index ``(Q,)``."""
-        clouds, instructions, targets, scene_index = [], [], [], []
-        chosen.clear()
+        """Points ``(B, num, 3)``, instructions, targets ``(Q, num)``, scene index ``(Q,)``
+        and the items drawn."""
+        clouds, instructions, targets, scene_index, chosen = [], [], [], [], []
         for j, g in enumerate(picked):
             members = groups[int(g)]
             order = torch.randperm(len(members), generator=gen)[: sc.queries_per_shape]
@@ -241,7 +253,7 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
                 scene_index.append(j)
         pts, picks = _stack_points(clouds, num, gen)
         target = torch.stack([torch.from_numpy(t)[picks[j]] for t, j in zip(targets, scene_index)])
-        return pts, instructions, target, torch.tensor(scene_index)
+        return pts, instructions, target, torch.tensor(scene_index), chosen
 
     def compute(module, step, gen):
         # A step: batch_size point clouds, and up to queries_per_shape of each one's queries
@@ -249,7 +261,7 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
         picked = batch_indices(
             len(groups), sc.batch_size, step, seed=cfg.seed, stage=stage, rank=rank, world=world
         )
-        pts, instructions, target, scene_index = draw(picked, gen)
+        pts, instructions, target, scene_index, _ = draw(picked, gen)
         dev = accelerator.device
         target = target.to(dev)
         out = module(
@@ -259,35 +271,29 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
             labels_text=score_text,
             scene_index=scene_index.to(dev),
         )
-        losses = mask_losses(out.logits, target, sc.pos_weight)
-        loss = sc.lambda_bce * losses["bce"] + sc.lambda_dice * losses["dice"]
-        logs = {k: float(v.detach()) for k, v in losses.items()}
+        loss, logs = _mask_objective(out.logits, target, sc)
         if score_text and out.lm_loss is not None:
             loss = loss + sc.lambda_ce * out.lm_loss
             logs["ce"] = float(out.lm_loss.detach())
-        with torch.no_grad():
-            pred = torch.sigmoid(out.logits.float()) > 0.4
-            gt = target > 0.5
-            inter, union = (pred & gt).sum(-1).float(), (pred | gt).sum(-1).float()
-            logs["iou"] = float((inter / union.clamp_min(1)).mean())
         return loss, logs
 
     if stage == 1 and sc.prompt == "part_embedding":
-        return _part_prompt_spec(cfg, model, accelerator, sc, items, groups, draw, chosen)
+        return _part_prompt_spec(cfg, model, accelerator, sc, items, groups, draw)
     if sc.prompt != "llm":
         raise ValueError(f"stage{stage}.prompt must be 'llm' (only stage 1 takes part_embedding)")
     # The token projection's standardisation, measured once on the same training queries in
     # every process (a resumed run then restores the measured one with its state).
-    gen = torch.Generator().manual_seed(cfg.seed)
-    calib = np.random.default_rng([cfg.seed, 99]).permutation(len(groups))[:CALIBRATION_SHAPES]
-    was_training = model.training
-    model.eval()
-    pts, instructions, _, scene_index = draw(calib, gen)
-    if model.calibrate_token_projection(pts.to(accelerator.device), instructions, scene_index):
+    if not bool(model.token_projection.calibrated):
+        gen = torch.Generator().manual_seed(cfg.seed)
+        calib = np.random.default_rng([cfg.seed, 99]).permutation(len(groups))
+        pts, instructions, _, scene_index, _ = draw(calib[:CALIBRATION_SHAPES], gen)
+        was_training = model.training
+        model.eval()
+        model.calibrate_token_projection(pts.to(accelerator.device), instructions, scene_index)
+        model.train(was_training)
         accelerator.print(
             f"[stage{stage}] token projection calibrated: {len(instructions)} queries"
         )
-    model.train(was_training)
     model.freeze_for_stage(stage)
     groups_now = model.parameter_groups()
     unknown = sorted(set(sc.frozen_groups) - set(groups_now))
@@ -301,7 +307,7 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
     params = [p for p in model.parameters() if p.requires_grad]
     lr_scales = {
         id(p): sc.query_lr_scale
-        for group, named in model.parameter_groups().items()
+        for group, named in groups_now.items()
         if group in QUERY_PATH
         for _, p in named
         if p.requires_grad
@@ -323,7 +329,7 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
     )
 
 
-def _part_prompt_spec(cfg, model, accelerator, sc, items, groups, draw, chosen) -> StageSpec:
+def _part_prompt_spec(cfg, model, accelerator, sc, items, groups, draw) -> StageSpec:
     """Stage 1 with a learned prompt per part (``stage1.prompt = part_embedding``)."""
     parts = sorted({it.part for it in items})
     part_index = {p: i for i, p in enumerate(parts)}
@@ -340,26 +346,17 @@ def _part_prompt_spec(cfg, model, accelerator, sc, items, groups, draw, chosen) 
         picked = batch_indices(
             len(groups), sc.batch_size, step, seed=cfg.seed, stage=1, rank=rank, world=world
         )
-        pts, _, target, scene_index = draw(picked, gen)
+        pts, _, target, scene_index, chosen = draw(picked, gen)
         dev = accelerator.device
         ids = torch.tensor([part_index[items[i].part] for i in chosen], device=dev)
         target = target.to(dev)
-        logits = module(pts.to(dev), ids, scene_index.to(dev))
-        losses = mask_losses(logits, target, sc.pos_weight)
-        loss = sc.lambda_bce * losses["bce"] + sc.lambda_dice * losses["dice"]
-        logs = {k: float(v.detach()) for k, v in losses.items()}
-        with torch.no_grad():
-            pred = torch.sigmoid(logits.float()) > 0.4
-            gt = target > 0.5
-            inter, union = (pred & gt).sum(-1).float(), (pred | gt).sum(-1).float()
-            logs["iou"] = float((inter / union.clamp_min(1)).mean())
-        return loss, logs
+        return _mask_objective(module(pts.to(dev), ids, scene_index.to(dev)), target, sc)
 
     return StageSpec(
         name="stage1",
         index=1,
         module=seg,
-        params=[p for n, p in seg.named_parameters()],
+        params=list(seg.parameters()),
         config=sc,
         compute=compute,
         state=lambda: _tensor_state(seg),
