@@ -1,6 +1,6 @@
 # The shipped `small` model: SmolLM2-135M-Instruct (first 8 layers, LoRA r=16) + small encoders,
-# sized to train on a shared 2-core CPU in under an hour (not yet giving a usable model: see
-# docs/results.md). Data: python -m voxafford_core.data.generate
+# sized to train on a shared 2-core CPU in about 45 minutes (stage 0 ~12, stage 1 ~13, stage 2
+# ~20; docs/results.md). Data: python -m voxafford_core.data.generate
 #   --out /tmp/vtrain/data_seed1 --seed 1 --shapes-per-class 20 --val-fraction 0 --views-per-shape 2
 preset: small
 use_fusion: true
@@ -8,7 +8,7 @@ llm_max_layers: 8        # speed knob: 30 layers cost ~4x more per step on this 
 num_points: 1024         # the predictor resamples any cloud to this many points (FPS)
 model_seed: 0
 data_dir: /tmp/vtrain/data_seed1
-output_dir: /tmp/vtrain/final7_full
+output_dir: /tmp/vtrain/small
 seed: 0
 include_partial: true
 mixed_precision: "no"    # bf16 autocast was ~9x slower than fp32 on this CPU (no AVX512-BF16)
@@ -33,14 +33,18 @@ stage1:                  # part segmentation of f_PB and f_AFD
   lambda_bce: 2.0
   lambda_dice: 1.0
 stage2:
-  steps: 700
-  frozen_groups: [point_backbone, decoder]  # kept from stage 1: the query path learns to drive them
+  steps: 600
+  # The LLM side stays as it is (LoRA at its zero start): on this CPU budget, training it made
+  # every query's <AFF_j> state alike within a few dozen steps (docs/results.md).
+  frozen_groups: [lora, aff_tokens, scene_projector]
+  fit_prompt_head: true  # least-squares start of the token projection onto stage 1's part prompts
   batch_size: 2
   queries_per_shape: 4   # up to 4 affordances of each shape in one step
-  lr: 0.001
-  query_lr_scale: 1.0
+  lr: 0.0003             # fusion, f_PB, f_AFD
+  query_lr_scale: 0.1    # token projection and prompt at 3e-5: Adam at 1e-3 undid the fit in 10 steps
   warmup_steps: 20
-  lambda_ce: 1.0
+  lambda_ce: 0.0         # no answer text to learn with the LLM side frozen
   lambda_bce: 2.0
   lambda_dice: 1.0
+  lambda_align: 2.0      # keep each query's prompt near its parts' stage-1 prompt
   pos_weight: 1.0

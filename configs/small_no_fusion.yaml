@@ -7,23 +7,28 @@ use_fusion: false
 llm_max_layers: 8
 num_points: 1024
 model_seed: 0
-init_from: /tmp/vtrain/final7_full/stage1/model
+init_from: /tmp/vtrain/small/stage1/model
 data_dir: /tmp/vtrain/data_seed1
-output_dir: /tmp/vtrain/final7_no_fusion
+output_dir: /tmp/vtrain/small_no_fusion
 seed: 0
 include_partial: true
 mixed_precision: "no"
 log_every: 10
 save_every: 25
 stage2:
-  steps: 700
-  frozen_groups: [point_backbone, decoder]  # kept from stage 1: the query path learns to drive them
+  steps: 600
+  # The LLM side stays as it is (LoRA at its zero start): on this CPU budget, training it made
+  # every query's <AFF_j> state alike within a few dozen steps (docs/results.md).
+  frozen_groups: [lora, aff_tokens, scene_projector]
+  fit_prompt_head: true  # least-squares start of the token projection onto stage 1's part prompts
+  prompt_teacher: /tmp/vtrain/small/stage1/part_prompts.safetensors  # the full run's stage 1
   batch_size: 2
   queries_per_shape: 4   # up to 4 affordances of each shape in one step
-  lr: 0.001
-  query_lr_scale: 1.0
+  lr: 0.0003             # fusion, f_PB, f_AFD
+  query_lr_scale: 0.1    # token projection and prompt at 3e-5: Adam at 1e-3 undid the fit in 10 steps
   warmup_steps: 20
-  lambda_ce: 1.0
+  lambda_ce: 0.0         # no answer text to learn with the LLM side frozen
   lambda_bce: 2.0
   lambda_dice: 1.0
+  lambda_align: 2.0      # keep each query's prompt near its parts' stage-1 prompt
   pos_weight: 1.0

@@ -29,6 +29,18 @@ class AffordancePrompt(nn.Module):
             self.concat_proj = nn.Linear(num_tokens * dim, dim)
         self.norm = nn.LayerNorm(dim)
 
+    @torch.no_grad()
+    def reset_to_identity(self, norm_weight: torch.Tensor, norm_bias: torch.Tensor) -> None:
+        """Start as ``p_aff = LayerNorm(mean_j T_j)`` with the given affine LayerNorm: ``f_q``
+        the identity and the aggregation's output projection zero (it still learns)."""
+        nn.init.eye_(self.f_q.weight)
+        nn.init.zeros_(self.f_q.bias)
+        out = self.cross_attn.attn.out_proj if self.aggregation == "attention" else self.concat_proj
+        nn.init.zeros_(out.weight)
+        nn.init.zeros_(out.bias)
+        self.norm.weight.copy_(norm_weight.to(self.norm.weight))
+        self.norm.bias.copy_(norm_bias.to(self.norm.bias))
+
     def forward(self, tokens: torch.Tensor, prompt_tokens: torch.Tensor) -> torch.Tensor:
         q_aff = self.f_q(tokens.mean(dim=1, keepdim=True))
         if self.aggregation == "attention":

@@ -53,6 +53,21 @@ STAGE_GROUPS: dict[int, tuple[str, ...]] = {
 }
 
 
+def ridge_regression(
+    features: torch.Tensor, targets: torch.Tensor, ridge: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``weight (D, F)``, ``bias (D,)`` (float64) minimising ``|f W^T + b - y|^2 + λ|W|^2`` for
+    ``features (Q, F)`` and ``targets (Q, D)``, with ``λ = ridge`` x the mean feature variance."""
+    f, y = features.double(), targets.to(features.device).double()
+    f_mean, y_mean = f.mean(0), y.mean(0)
+    fc, yc = f - f_mean, y - y_mean
+    gram = fc.T @ fc
+    eye = torch.eye(gram.shape[0], dtype=gram.dtype, device=gram.device)
+    gram += ridge * gram.diagonal().mean().clamp_min(1e-12) * eye
+    weight = torch.linalg.solve(gram, fc.T @ yc).T
+    return weight, y_mean - weight @ f_mean
+
+
 @dataclass
 class VoxAffordOutput:
     """``logits (B, N)`` mask logits; ``lm_loss`` if answers were scored; ``aux`` extras."""
@@ -324,6 +339,64 @@ class VoxAfford(nn.Module):
             self.language_model.gather_aff(hidden, suffix.aff_positions)
         )
         return True
+
+    @torch.no_grad()
+    def prompt_head_features(
+        self, points: torch.Tensor, instructions: Sequence[str], scene_index: torch.Tensor
+    ) -> torch.Tensor:
+        """The token projection's hidden features of each query, averaged over its K tokens
+        ``(Q, hidden)``: ``mean_j T_j`` is an affine map of them (see :meth:`fit_prompt_head`)."""
+        scene = self.encode_scene(points).select(scene_index.to(points.device))
+        suffix = self.language_model.suffix_batch(
+            list(instructions), truncate_after_aff=True, device=points.device
+        )
+        hidden, _ = self.affordance_tokens(scene, suffix)
+        states = self.language_model.gather_aff(hidden, suffix.aff_positions)
+        proj = self.token_projection
+        x = (states - proj.mean.to(states.dtype)) * proj.inv_std.to(states.dtype)
+        for layer in proj.mlp.layers[:-1]:
+            x = torch.nn.functional.gelu(layer(x))
+        return x.mean(dim=1)
+
+    @torch.no_grad()
+    def fit_prompt_head(
+        self,
+        features: torch.Tensor,
+        targets: torch.Tensor,
+        norm_weight: torch.Tensor,
+        norm_bias: torch.Tensor,
+        *,
+        ridge: float = 1e-2,
+    ) -> float:
+        """Initialise the prompt head by least squares so that each query's p_aff starts near
+        ``LayerNorm(target)`` (a linear probe fitted before fine-tuning, as LP-FT does).
+
+        ``features (Q, hidden)`` come from :meth:`prompt_head_features`; ``targets (Q, D)`` are
+        pre-normalisation prompts (stage 1's part prompts) and ``norm_weight`` / ``norm_bias
+        (D,)`` the affine part of their LayerNorm. The token projection's last layer becomes
+        the ridge solution from the features to the targets (``ridge`` relative to the mean
+        feature variance); the prompt's ``f_q`` starts as the identity and its token
+        aggregation at zero, so ``p_aff = LayerNorm(mean_j T_j)`` at first and the fusion's
+        part of the prompt grows from zero, as the injection's does. Returns the relative
+        residual of the fit on these queries.
+        """
+        if features.dim() != 2 or targets.shape != (features.shape[0], self.config.decoder.dim):
+            raise ValueError(
+                f"need features (Q, hidden) and targets (Q, {self.config.decoder.dim}), got "
+                f"{tuple(features.shape)} and {tuple(targets.shape)}"
+            )
+        if features.shape[0] < 2 or not (
+            torch.isfinite(features).all() and torch.isfinite(targets).all()
+        ):
+            raise ValueError("fit_prompt_head needs at least two finite queries")
+        weight, bias = ridge_regression(features, targets, ridge)
+        last = self.token_projection.mlp.layers[-1]
+        last.weight.copy_(weight.to(last.weight))
+        last.bias.copy_(bias.to(last.bias))
+        self.prompt.reset_to_identity(norm_weight, norm_bias)
+        y = targets.to(weight)
+        fit = features.to(weight) @ weight.T + bias
+        return float((fit - y).norm() / (y - y.mean(0)).norm().clamp_min(1e-12))
 
     # ----------------------------------------------------------------------------- query
     def affordance_tokens(

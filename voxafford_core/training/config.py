@@ -83,6 +83,24 @@ class StageConfig:
         "prompts of different queries apart while f_PB and f_AFD learn to read them",
     )
     lambda_ce: float = param(1.0, description="weight of the answer cross-entropy (stage 2)")
+    lambda_align: float = param(
+        0.0,
+        description="stage 2 only: weight of the prompt alignment, the mean squared distance "
+        "of each query's affordance prompt to the stage-1 prompt of the part(s) that carry its "
+        "affordance (CATEGORY_AFFORDANCES); a per-query target that keeps the query path from "
+        "giving every query the same prompt (0: the paper's loss alone)",
+    )
+    fit_prompt_head: bool = param(
+        False,
+        description="stage 2 only: start by fitting the token projection's last layer by "
+        "least squares so that each query's prompt begins at the stage-1 prompt of its "
+        "affordance's parts (a linear probe before fine-tuning, LP-FT)",
+    )
+    prompt_teacher: str = param(
+        "",
+        description="stage 1's part-prompt file for lambda_align and fit_prompt_head "
+        "('': OUTPUT/stage1/part_prompts.safetensors of this run)",
+    )
     lambda_bce: float = param(2.0, description="weight of the per-point BCE")
     lambda_dice: float = param(0.5, description="weight of the dice loss")
     pos_weight: float = param(1.0, description="BCE weight of positive points (1: plain BCE)")
@@ -100,7 +118,14 @@ class StageConfig:
         check_positive(owner, "pos_weight", self.pos_weight)
         check_positive(owner, "query_lr_scale", self.query_lr_scale)
         check_choice(owner, "prompt", self.prompt, ("llm", "part_embedding"))
-        for name in ("weight_decay", "grad_clip", "lambda_ce", "lambda_bce", "lambda_dice"):
+        for name in (
+            "weight_decay",
+            "grad_clip",
+            "lambda_ce",
+            "lambda_bce",
+            "lambda_dice",
+            "lambda_align",
+        ):
             if getattr(self, name) < 0:
                 raise ValueError(f"{owner}.{name} must be >= 0, got {getattr(self, name)}")
 

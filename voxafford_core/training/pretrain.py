@@ -78,6 +78,10 @@ class PartPromptSegmenter(nn.Module):
         self.part_prompt = nn.Embedding(num_parts, dim)
         self.norm = nn.LayerNorm(dim)
 
+    def prompts(self) -> torch.Tensor:
+        """Every part's prompt ``(P, D)``, as the decoder receives it."""
+        return self.norm(self.part_prompt.weight)
+
     def forward(
         self, points: torch.Tensor, part_ids: torch.Tensor, scene_index: torch.Tensor
     ) -> torch.Tensor:
@@ -85,5 +89,5 @@ class PartPromptSegmenter(nn.Module):
 
         pts = normalize_unit_sphere(points)[0]
         features = self.point_backbone(pts).index_select(0, scene_index)
-        prompt = self.norm(self.part_prompt(part_ids)).unsqueeze(1)
+        prompt = self.prompts().index_select(0, part_ids).unsqueeze(1)
         return self.decoder(prompt, features, pts.index_select(0, scene_index))

@@ -27,8 +27,10 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
+from tqdm.auto import tqdm
 
 from voxafford_core.config import to_dict
+from voxafford_core.data.affordances import CATEGORY_AFFORDANCES
 from voxafford_core.data.shapes import CATEGORIES
 from voxafford_core.point_ops import normalize_unit_sphere, voxelize
 from voxafford_core.training.config import STAGES, StageConfig, TrainConfig, load_config
@@ -51,10 +53,13 @@ from voxafford_core.training.pretrain import (
 from voxafford_core.training.trainer import STATE_DIR, JsonLog, StageSpec, run_stage
 
 MODEL_DIR = "model"
+PART_PROMPTS_FILE = "part_prompts.safetensors"  # stage 1's learned part prompts (part_embedding)
 # The groups that carry a query to f_AFD. At the same learning rate as f_PB / f_AFD they learn
 # first to make every query's prompt alike (a prompt the decoder cannot read yet only adds
 # noise), within about 25 steps, after which the decoder has nothing left to read.
 QUERY_PATH = ("lora", "aff_tokens", "scene_projector", "token_projection", "propagation")
+PROMPT_FIT_SHAPES = 480  # shapes whose queries fit the prompt head (stage2.fit_prompt_head)
+RIDGES = (1e-3, 1e-2, 1e-1, 1.0, 10.0)  # candidate ridges of the prompt-head fit, relative
 CALIBRATION_SHAPES = 16  # shapes whose queries calibrate the token projection (TokenProjection)
 
 
@@ -213,6 +218,94 @@ def _mask_objective(
     return loss, logs
 
 
+def prompt_targets(
+    part_prompts: dict[str, torch.Tensor], keys: Sequence[tuple[str, str]]
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The alignment target of each ``(category, affordance)`` in ``keys``: the mean stage-1
+    prompt of the parts that carry the affordance (``CATEGORY_AFFORDANCES``), as ``targets
+    (M, D)`` and ``valid (M,)`` (False where no such part has a prompt)."""
+    if not part_prompts:
+        raise ValueError("the part-prompt table is empty")
+    dim = next(iter(part_prompts.values())).shape[-1]
+    cache: dict[tuple[str, str], torch.Tensor | None] = {}
+    targets, valid = torch.zeros(len(keys), dim), torch.zeros(len(keys), dtype=torch.bool)
+    for i, key in enumerate(keys):
+        if key not in cache:
+            category, affordance = key
+            parts = CATEGORY_AFFORDANCES.get(category, {}).get(affordance, ())
+            rows = [
+                part_prompts[f"{category}/{p}"] for p in parts if f"{category}/{p}" in part_prompts
+            ]
+            cache[key] = torch.stack(rows).float().mean(0) if rows else None
+        if cache[key] is not None:
+            targets[i], valid[i] = cache[key], True
+    if not bool(valid.any()):
+        raise ValueError(
+            "no training item's affordance maps to a part with a stage-1 prompt; "
+            "prompt alignment (lambda_align) needs CATEGORY_AFFORDANCES categories"
+        )
+    return targets, valid
+
+
+def _fit_prompt_head(cfg, model, accelerator, groups, draw, part_prompts, raw_targets, teachers):
+    """Least-squares start of the prompt head on PROMPT_FIT_SHAPES shapes' queries (the same in
+    every process): see :meth:`VoxAfford.fit_prompt_head`."""
+    gen = torch.Generator().manual_seed(cfg.seed + 1)
+    order = np.random.default_rng([cfg.seed, 98]).permutation(len(groups))[:PROMPT_FIT_SHAPES]
+    dev = accelerator.device
+    was_training = model.training
+    model.eval()
+    features, targets, picked, counts = [], [], [], []
+    chunks = range(0, len(order), 16)
+    for start in tqdm(
+        chunks, desc="[stage2] fitting the prompt head", disable=not accelerator.is_main_process
+    ):
+        pts, instructions, _, scene_index, chosen = draw(order[start : start + 16], gen)
+        features.append(model.prompt_head_features(pts.to(dev), instructions, scene_index.to(dev)))
+        targets.append(raw_targets[chosen])
+        picked.extend(chosen)
+        counts.extend(int((scene_index == j).sum()) for j in range(len(pts)))
+    valid = teachers[1][torch.tensor(picked, device=dev)].cpu()
+    features, targets = torch.cat(features).cpu()[valid], torch.cat(targets).cpu()[valid]
+    shape_of = torch.tensor([j for j, f in enumerate(counts) for _ in range(f)])[valid]
+    ridge, table = _choose_ridge(features, targets, shape_of, part_prompts)
+    residual = model.fit_prompt_head(
+        features.to(dev),
+        targets.to(dev),
+        part_prompts.norm_weight,
+        part_prompts.norm_bias,
+        ridge=ridge,
+    )
+    model.train(was_training)
+    accelerator.print(
+        f"[stage2] prompt head fitted to {len(targets)} queries: held-out alignment by ridge "
+        f"{table}; chose {ridge:g}; relative residual {residual:.3f}"
+    )
+
+
+def _choose_ridge(features, targets, shape_of, part_prompts) -> tuple[float, dict]:
+    """The ridge of RIDGES with the lowest alignment on held-out shapes (a fifth of them)."""
+    from voxafford_core.modeling.voxafford import ridge_regression
+
+    held = shape_of % 5 == 0
+    if held.all() or not held.any():
+        return RIDGES[len(RIDGES) // 2], {}
+    target_prompts = part_prompts.normalise(targets[held].float())
+    table = {}
+    for ridge in RIDGES:
+        weight, bias = ridge_regression(features[~held], targets[~held], ridge)
+        fit = (features[held].double() @ weight.T + bias).float()
+        table[ridge] = round(float((part_prompts.normalise(fit) - target_prompts).pow(2).mean()), 3)
+    return min(table, key=table.get), table
+
+
+def _alignment(prompt: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """Mean squared distance of ``prompt (Q, D)`` to ``target (Q, D)`` over the ``valid`` rows."""
+    if not bool(valid.any()):
+        return prompt.sum() * 0.0
+    return (prompt[valid].float() - target[valid]).pow(2).mean()
+
+
 def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
     sc = cfg.stage1 if stage == 1 else cfg.stage2
     rank, world = accelerator.process_index, accelerator.num_processes
@@ -236,6 +329,23 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
             return it["points"].numpy(), it["instruction"], it["target"].numpy()
 
     score_text = stage == 2 and sc.lambda_ce > 0
+    if stage == 1 and sc.lambda_align > 0:
+        raise ValueError("stage1.lambda_align must be 0: prompt alignment is a stage-2 loss")
+    if stage == 1 and sc.fit_prompt_head:
+        raise ValueError("stage1.fit_prompt_head must be false: it fits stage 2's prompt head")
+    teachers = part_prompts = raw_targets = None
+    if stage == 2 and (sc.lambda_align > 0 or sc.fit_prompt_head):
+        path = sc.prompt_teacher or Path(cfg.output_dir) / "stage1" / PART_PROMPTS_FILE
+        part_prompts = load_part_prompts(path)
+        raw_targets, valid = prompt_targets(
+            part_prompts.raw_table(), [(s.category, s.affordance) for s in dataset.samples]
+        )
+        dev = accelerator.device
+        teachers = (part_prompts.normalise(raw_targets).to(dev), valid.to(dev))
+        accelerator.print(
+            f"[stage2] part prompts from {path}: {int(valid.sum())} of "
+            f"{len(dataset)} items have a target"
+        )
 
     def draw(picked, gen):
         """Points ``(B, num, 3)``, instructions, targets ``(Q, num)``, scene index ``(Q,)``
@@ -261,7 +371,7 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
         picked = batch_indices(
             len(groups), sc.batch_size, step, seed=cfg.seed, stage=stage, rank=rank, world=world
         )
-        pts, instructions, target, scene_index, _ = draw(picked, gen)
+        pts, instructions, target, scene_index, chosen = draw(picked, gen)
         dev = accelerator.device
         target = target.to(dev)
         out = module(
@@ -275,6 +385,11 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
         if score_text and out.lm_loss is not None:
             loss = loss + sc.lambda_ce * out.lm_loss
             logs["ce"] = float(out.lm_loss.detach())
+        if sc.lambda_align > 0:
+            rows = torch.tensor(chosen, device=dev)
+            align = _alignment(out.aux["prompt"][:, 0], teachers[0][rows], teachers[1][rows])
+            loss = loss + sc.lambda_align * align
+            logs["align"] = float(align.detach())
         return loss, logs
 
     if stage == 1 and sc.prompt == "part_embedding":
@@ -294,6 +409,8 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
         accelerator.print(
             f"[stage{stage}] token projection calibrated: {len(instructions)} queries"
         )
+    if stage == 2 and sc.fit_prompt_head:
+        _fit_prompt_head(cfg, model, accelerator, groups, draw, part_prompts, raw_targets, teachers)
     model.freeze_for_stage(stage)
     groups_now = model.parameter_groups()
     unknown = sorted(set(sc.frozen_groups) - set(groups_now))
@@ -361,7 +478,65 @@ def _part_prompt_spec(cfg, model, accelerator, sc, items, groups, draw) -> Stage
         compute=compute,
         state=lambda: _tensor_state(seg),
         load_state=lambda d: _load_module_state(seg, d, "stage1 state"),
+        on_finish=lambda stage_dir: save_part_prompts(
+            stage_dir / PART_PROMPTS_FILE,
+            PartPrompts(parts, seg.part_prompt.weight, seg.norm.weight, seg.norm.bias),
+        ),
     )
+
+
+@dataclasses.dataclass
+class PartPrompts:
+    """Stage 1's learned part prompts: ``raw (P, D)`` rows before the LayerNorm whose affine
+    parameters are ``norm_weight`` / ``norm_bias (D,)``, one row per name in ``parts``."""
+
+    parts: list[str]
+    raw: torch.Tensor
+    norm_weight: torch.Tensor
+    norm_bias: torch.Tensor
+
+    def raw_table(self) -> dict[str, torch.Tensor]:
+        return {name: self.raw[i] for i, name in enumerate(self.parts)}
+
+    def normalise(self, x: torch.Tensor) -> torch.Tensor:
+        """Prompts as the decoder received them in stage 1: ``LayerNorm(x)``."""
+        return F.layer_norm(x, self.norm_weight.shape, self.norm_weight, self.norm_bias)
+
+
+def save_part_prompts(path: Path, prompts: PartPrompts) -> None:
+    """Write stage 1's part prompts (:class:`PartPrompts`) to a safetensors file."""
+    from safetensors.torch import save_file
+
+    if prompts.raw.dim() != 2 or prompts.raw.shape[0] != len(prompts.parts):
+        raise ValueError(f"{len(prompts.parts)} part names for prompts {tuple(prompts.raw.shape)}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tensors = {
+        k: getattr(prompts, k).detach().float().cpu().contiguous()
+        for k in ("raw", "norm_weight", "norm_bias")
+    }
+    save_file(tensors, str(path), metadata={"parts": json.dumps(list(prompts.parts))})
+
+
+def load_part_prompts(path: str | Path) -> PartPrompts:
+    """The part prompts :func:`save_part_prompts` wrote."""
+    from safetensors import safe_open
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"{path} does not exist; it is written by stage 1 with prompt: part_embedding"
+        )
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            parts = json.loads((f.metadata() or {})["parts"])
+            raw, w, b = (f.get_tensor(k) for k in ("raw", "norm_weight", "norm_bias"))
+    except Exception as exc:  # a corrupt file of any kind gets one clear error
+        raise ValueError(f"{path} is not a part-prompt file: {exc}") from exc
+    if raw.dim() != 2 or raw.shape[0] != len(parts) or not w.shape == b.shape == raw.shape[1:]:
+        raise ValueError(
+            f"{path}: {len(parts)} part names, prompts {tuple(raw.shape)}, norm {tuple(w.shape)}"
+        )
+    return PartPrompts(list(parts), raw, w, b)
 
 
 # ------------------------------------------------------------------------------------ driver
@@ -445,6 +620,8 @@ def run(cfg: TrainConfig, stages: Sequence[int] = STAGES, *, progress: bool = Tr
         accelerator.wait_for_everyone()
         if accelerator.is_main_process:
             save_checkpoint(model, stage_dir / MODEL_DIR)
+            if stage != 0 and spec.on_finish is not None:
+                spec.on_finish(stage_dir)
         accelerator.wait_for_everyone()
     final = out / MODEL_DIR
     if accelerator.is_main_process:

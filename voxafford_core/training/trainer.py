@@ -48,7 +48,8 @@ class StageSpec:
     ``compute(module, step, generator)`` returns ``(loss, logs)``; ``module`` is the prepared
     (possibly DDP-wrapped) ``module``. ``state()`` / ``load_state(d)`` give and restore what
     the stage changes, as a flat tensor dict. ``lr_scales`` optionally maps some of ``params``
-    (by identity) to a factor on the stage's learning rate.
+    (by identity) to a factor on the stage's learning rate. ``on_finish(stage_dir)``, if
+    given, writes what else the finished stage leaves behind (main process only).
     """
 
     name: str
@@ -60,6 +61,7 @@ class StageSpec:
     state: Callable[[], dict[str, torch.Tensor]]
     load_state: Callable[[dict[str, torch.Tensor]], None]
     lr_scales: dict[int, float] = field(default_factory=dict)
+    on_finish: Callable[[Path], None] | None = None
 
     def param_groups(self) -> list[dict]:
         """AdamW parameter groups, one per learning-rate factor, in a fixed order."""

@@ -288,3 +288,32 @@ def test_token_projection_calibration_standardises_the_states_once():
     assert {"token_projection.mean", "token_projection.inv_std"} <= set(state)
     with pytest.raises(ValueError, match="finite"):
         proj.calibrate(torch.full((4, proj.mean.shape[0]), float("nan")))
+
+
+def test_fitted_prompt_head_makes_each_query_prompt_its_target():
+    model = tiny().eval()
+    perturb_zero_inits(model)  # the fit must also reset the prompt's aggregation to zero
+    pts = cloud(2)
+    texts = ["grasp the mug", "pour", "cut it", "open", "lift the pan", "wrap it"]
+    index = torch.tensor([0, 0, 0, 1, 1, 1])
+    dim = model.config.decoder.dim
+    gen = torch.Generator().manual_seed(5)
+    targets = torch.randn(len(texts), dim, generator=gen)
+    norm_w, norm_b = (
+        1.0 + 0.1 * torch.randn(dim, generator=gen),
+        0.1 * torch.randn(dim, generator=gen),
+    )
+    features = model.prompt_head_features(pts, texts, index)
+    assert features.shape == (len(texts), model.token_projection.mlp.layers[-1].in_features)
+    residual = model.fit_prompt_head(features, targets, norm_w, norm_b, ridge=1e-9)
+    assert residual < 1e-3  # six queries, more features than queries: an exact fit
+    with torch.no_grad():
+        out = model(pts, texts, labels_text=False, scene_index=index)
+    expected = torch.nn.functional.layer_norm(targets, (dim,), norm_w, norm_b)
+    assert torch.allclose(out.aux["prompt"][:, 0], expected, atol=1e-3)
+    # A heavy ridge shrinks the fit towards the mean target: the residual grows.
+    assert model.fit_prompt_head(features, targets, norm_w, norm_b, ridge=1e3) > 0.5
+    with pytest.raises(ValueError, match="targets"):
+        model.fit_prompt_head(features, targets[:, :3], norm_w, norm_b)
+    with pytest.raises(ValueError, match="finite"):
+        model.fit_prompt_head(features, torch.full_like(targets, float("nan")), norm_w, norm_b)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -20,8 +21,10 @@ def test_shipped_configs_load_and_validate():
     ablation = load_config(CONFIGS / "small_no_fusion.yaml")
     assert full.preset == ablation.preset == "small"
     assert full.use_fusion and not ablation.use_fusion
-    # The ablation gets the same stage-2 budget as the full model.
-    assert full.stage2 == ablation.stage2
+    # The ablation gets the same stage-2 budget as the full model, from the same stage 1.
+    assert dataclasses.replace(ablation.stage2, prompt_teacher="") == full.stage2
+    assert Path(ablation.stage2.prompt_teacher).parent == Path(full.output_dir) / "stage1"
+    assert Path(ablation.init_from) == Path(full.output_dir) / "stage1" / "model"
     assert full.model_overrides()["ablation"] == {"use_fusion": True}
     assert ablation.model_overrides()["language_model"] == {"max_layers": full.llm_max_layers}
 

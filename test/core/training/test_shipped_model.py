@@ -9,6 +9,10 @@ import pytest
 
 from voxafford_core.predictor import DEFAULT_CHECKPOINT, AffordancePredictor
 
+# Closed-vocabulary queries on six held-out shapes; the full evaluation (docs/results.md) gives
+# closed-set full-view mIoU^i 47.8 for the shipped model.
+MIN_HELD_OUT_IOU = 0.35
+
 pytestmark = pytest.mark.skipif(
     not (DEFAULT_CHECKPOINT / "model.safetensors").is_file(),
     reason="no shipped checkpoint yet (train with configs/small.yaml)",
@@ -30,3 +34,47 @@ def test_default_predictor_loads_and_answers():
     scores = pred.query(["grasp the mug by its handle", "where would you grab this mug?"])
     assert scores.shape == (2, 1500) and np.isfinite(scores).all()
     assert ((scores >= 0) & (scores <= 1)).all()
+
+
+@pytest.fixture(scope="module")
+def held_out_shapes(tmp_path_factory):
+    """Procedural shapes from a seed never used in training (training uses seed 1)."""
+    from voxafford_core.data.generate import GeneratorConfig, generate
+    from voxafford_core.data.readers import read_affordancenet
+
+    out = tmp_path_factory.mktemp("held_out")
+    generate(
+        GeneratorConfig(
+            out=str(out),
+            seed=4242,
+            shapes_per_class=1,
+            val_fraction=1.0,
+            views_per_shape=1,
+            categories=("mug", "knife", "pan", "bottle", "chair", "scissors"),
+            progress=False,
+        )
+    )
+    return read_affordancenet(out / "affordancenet", "val", "full")
+
+
+def test_shipped_model_finds_affordances_on_held_out_shapes(held_out_shapes):
+    from voxafford_core.data.instructions import make_instruction
+
+    pred = AffordancePredictor.from_checkpoint()
+    rng = np.random.default_rng(0)
+    ious, all_positive = [], []
+    by_shape: dict[str, list] = {}
+    for s in held_out_shapes:
+        by_shape.setdefault(s.shape_id, []).append(s)
+    for samples in by_shape.values():
+        pred.set_scene(samples[0].points)
+        texts = [make_instruction(s.category, s.affordance, rng) for s in samples]
+        scores = np.atleast_2d(pred.query(texts))
+        for s, sc in zip(samples, scores):
+            gt, mask = s.scores >= 0.5, sc > 0.4
+            ious.append((gt & mask).sum() / max((gt | mask).sum(), 1))
+            all_positive.append(gt.mean())
+    # The trained model is far from the every-point-positive baseline, and from empty masks.
+    assert len(ious) >= 15
+    assert np.mean(ious) > MIN_HELD_OUT_IOU, np.mean(ious)
+    assert np.mean(ious) > np.mean(all_positive) + 0.1, (np.mean(ious), np.mean(all_positive))

@@ -19,7 +19,14 @@ from safetensors.torch import load_file
 from voxafford_core.checkpoint import load_checkpoint
 from voxafford_core.predictor import AffordancePredictor
 from voxafford_core.training.config import load_config
-from voxafford_core.training.train import run
+from voxafford_core.training.train import (
+    PART_PROMPTS_FILE,
+    PartPrompts,
+    load_part_prompts,
+    prompt_targets,
+    run,
+    save_part_prompts,
+)
 
 REPO = Path(__file__).resolve().parents[3]
 
@@ -165,6 +172,15 @@ def test_stage1_with_part_prompts_pretrains_backbone_and_decoder_only(
     assert all(np.isfinite(r["loss"]) and 0.0 <= r["iou"] <= 1.0 for r in records)
     state = load_file(str(run_dir / "stage1" / "state" / "weights.safetensors"))
     assert "part_prompt.weight" in state and "point_backbone.head.weight" in state
+    # The finished stage leaves its part prompts by name, with the LayerNorm they pass.
+    saved = load_part_prompts(run_dir / "stage1" / PART_PROMPTS_FILE)
+    assert "mug/handle" in saved.parts and "knife/edge" in saved.parts
+    assert torch.equal(saved.raw, state["part_prompt.weight"])
+    assert torch.equal(saved.norm_weight, state["norm.weight"])
+    normed = torch.nn.functional.layer_norm(
+        saved.raw, saved.norm_weight.shape, saved.norm_weight, saved.norm_bias
+    )
+    assert torch.allclose(saved.normalise(saved.raw), normed)
     # Stage 2 can keep the pretrained f_PB / f_AFD and fit only the query path to them.
     keep = dataclasses.replace(
         cfg,
@@ -194,6 +210,88 @@ def test_stage1_with_part_prompts_pretrains_backbone_and_decoder_only(
         )
     with pytest.raises(ValueError, match="prompt"):
         load_config(None, ["stage1.prompt=words"])
+
+
+def test_prompt_targets_average_the_parts_that_carry_an_affordance(tmp_path):
+    handle, body, edge = torch.ones(4), torch.full((4,), 3.0), torch.full((4,), -1.0)
+    path = tmp_path / "parts.safetensors"
+    prompts = PartPrompts(
+        ["mug/handle", "mug/body", "knife/edge"],
+        torch.stack([handle, body, edge]),
+        torch.ones(4),
+        torch.zeros(4),
+    )
+    save_part_prompts(path, prompts)
+    table = load_part_prompts(path).raw_table()
+    keys = [("mug", "grasp"), ("mug", "move"), ("knife", "cut"), ("knife", "stab"), ("robot", "x")]
+    targets, valid = prompt_targets(table, keys)
+    assert valid.tolist() == [True, True, True, False, False]  # knife/tip has no prompt here
+    assert torch.equal(targets[0], handle)
+    assert torch.equal(targets[1], torch.full((4,), 2.0))  # move: body and handle
+    assert torch.equal(targets[2], edge) and torch.equal(targets[3], torch.zeros(4))
+    with pytest.raises(ValueError, match="no training item"):
+        prompt_targets(table, [("robot", "grasp")])
+    with pytest.raises(FileNotFoundError, match="part_embedding"):
+        load_part_prompts(tmp_path / "missing.safetensors")
+    (tmp_path / "bad.safetensors").write_bytes(b"not a safetensors file")
+    with pytest.raises(ValueError, match="not a part-prompt file"):
+        load_part_prompts(tmp_path / "bad.safetensors")
+
+
+def test_prompt_alignment_pulls_the_prompts_to_their_parts(full_run, mini_data, tmp_path):
+    out, _ = full_run
+    run_dir = tmp_path / "align"
+    (run_dir / "stage0").mkdir(parents=True)
+    shutil.copytree(out / "stage0" / "model", run_dir / "stage0" / "model")
+    cfg = _cfg(mini_data, run_dir, "stage1.prompt=part_embedding", "stage1.steps=2")
+    run(cfg, stages=[1], progress=False)
+    with pytest.raises(ValueError, match="stage-2 loss"):
+        run(
+            dataclasses.replace(
+                cfg,
+                output_dir=str(tmp_path / "bad"),
+                stage1=dataclasses.replace(cfg.stage1, lambda_align=1.0),
+            ),
+            stages=[1],
+            progress=False,
+        )
+    # Only the alignment loss, on the same few items every step, so it must fall as the query
+    # path learns their targets.
+    align = load_config(
+        None,
+        [
+            "preset=tiny",
+            f"data_dir={mini_data}",
+            f"output_dir={run_dir}",
+            "log_every=1",
+            "max_samples=4",
+            "stage2.steps=12",
+            "stage2.batch_size=2",
+            "stage2.lr=0.01",
+            "stage2.warmup_steps=0",
+            "stage2.lambda_ce=0",
+            "stage2.lambda_bce=0",
+            "stage2.lambda_dice=0",
+            "stage2.lambda_align=1",
+        ],
+    )
+    run(align, stages=[2], progress=False)
+    records = [json.loads(line) for line in (run_dir / "log.jsonl").read_text().splitlines()]
+    values = [r["align"] for r in records if r["stage"] == "stage2"]
+    assert len(values) == 12 and all(np.isfinite(values))
+    assert np.mean(values[-3:]) < 0.75 * np.mean(values[:3])
+    # Fitting the prompt head first starts those prompts at their targets (a handful of
+    # queries, more features than queries: close to exact), before any step.
+    fitted_dir = tmp_path / "fitted"
+    shutil.copytree(run_dir / "stage1", fitted_dir / "stage1")
+    fitted = dataclasses.replace(
+        align,
+        output_dir=str(fitted_dir),
+        stage2=dataclasses.replace(align.stage2, steps=1, lr=1e-12, fit_prompt_head=True),
+    )
+    run(fitted, stages=[2], progress=False)
+    first = json.loads((fitted_dir / "log.jsonl").read_text().splitlines()[0])
+    assert first["align"] < 0.2 * values[0]
 
 
 def test_ablation_run_starts_from_another_runs_checkpoint(full_run, mini_data, tmp_path):
