@@ -161,9 +161,16 @@ class TokenProjection(nn.Module):
         self.inv_std.copy_(1.0 / (flat.std(0) + eps * flat.std(0).mean() + 1e-6))
         self.calibrated.fill_(True)
 
-    def forward(self, states: torch.Tensor) -> torch.Tensor:
+    def hidden_features(self, states: torch.Tensor) -> torch.Tensor:
+        """The standardised states through every layer but the last: ``forward`` is an affine
+        map of these (what :meth:`VoxAfford.fit_prompt_head` solves for)."""
         x = (states - self.mean.to(states.dtype)) * self.inv_std.to(states.dtype)
-        return self.mlp(x)
+        for layer in self.mlp.layers[:-1]:
+            x = torch.nn.functional.gelu(layer(x))
+        return x
+
+    def forward(self, states: torch.Tensor) -> torch.Tensor:
+        return self.mlp.layers[-1](self.hidden_features(states))
 
 
 class VoxAfford(nn.Module):
@@ -352,11 +359,7 @@ class VoxAfford(nn.Module):
         )
         hidden, _ = self.affordance_tokens(scene, suffix)
         states = self.language_model.gather_aff(hidden, suffix.aff_positions)
-        proj = self.token_projection
-        x = (states - proj.mean.to(states.dtype)) * proj.inv_std.to(states.dtype)
-        for layer in proj.mlp.layers[:-1]:
-            x = torch.nn.functional.gelu(layer(x))
-        return x.mean(dim=1)
+        return self.token_projection.hidden_features(states).mean(dim=1)
 
     @torch.no_grad()
     def fit_prompt_head(

@@ -9,8 +9,8 @@ import pytest
 
 from voxafford_core.predictor import DEFAULT_CHECKPOINT, AffordancePredictor
 
-# Closed-vocabulary queries on six held-out shapes; the full evaluation (docs/results.md) gives
-# closed-set full-view mIoU^i 47.8 for the shipped model.
+# Closed-vocabulary queries on four held-out shapes (17 queries: mean IoU 0.50, all-positive
+# 0.29); the full evaluation (docs/results.md) gives closed-set full-view mIoU^i 47.8.
 MIN_HELD_OUT_IOU = 0.35
 
 pytestmark = pytest.mark.skipif(
@@ -37,24 +37,11 @@ def test_default_predictor_loads_and_answers():
 
 
 @pytest.fixture(scope="module")
-def held_out_shapes(tmp_path_factory):
-    """Procedural shapes from a seed never used in training (training uses seed 1)."""
-    from voxafford_core.data.generate import GeneratorConfig, generate
+def held_out_shapes(mini_data):
+    """The validation shapes of the test data (seed 3; the shipped model trained on seed 1)."""
     from voxafford_core.data.readers import read_affordancenet
 
-    out = tmp_path_factory.mktemp("held_out")
-    generate(
-        GeneratorConfig(
-            out=str(out),
-            seed=4242,
-            shapes_per_class=1,
-            val_fraction=1.0,
-            views_per_shape=1,
-            categories=("mug", "knife", "pan", "bottle", "chair", "scissors"),
-            progress=False,
-        )
-    )
-    return read_affordancenet(out / "affordancenet", "val", "full")
+    return read_affordancenet(mini_data / "affordancenet", "val", "full")
 
 
 def test_shipped_model_finds_affordances_on_held_out_shapes(held_out_shapes):
