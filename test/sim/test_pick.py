@@ -7,7 +7,7 @@ import pytest
 from sim.arm import PyBulletArm
 from voxafford_core.grasping.pick import PickConfig, execute_pick
 from voxafford_core.grasping.planner import GraspPlan, GraspPlanner
-from voxafford_core.grasping.trajectory import JointTrajectoryData
+from voxafford_core.grasping.trajectory import JointTrajectoryData, plan_segment
 
 
 @pytest.fixture(scope="module")
@@ -102,3 +102,67 @@ def test_failed_plan_is_never_executed(world):
     )
     assert not outcome.success and outcome.stage == "ik"
     np.testing.assert_allclose(arm.joint_positions(), q0, atol=1e-9)
+
+
+class _NudgedArm(PyBulletArm):
+    """A PyBullet arm whose wrist is turned by ``nudge`` rad right after the fingers close, the
+    way a grasp that pushes the hand aside leaves the arm off the planned configuration."""
+
+    def __init__(self, world, nudge: float) -> None:
+        super().__init__(world)
+        self.nudge = nudge
+
+    def close_gripper(self, width: float = 0.0, force: float = 40.0) -> float:
+        reached = super().close_gripper(width, force)
+        q = self.joint_positions()
+        goal = q.copy()
+        goal[6] += self.nudge
+        self._execute_checked(plan_segment(q, goal, self.trajectory_config))
+        return reached
+
+
+@pytest.mark.slow
+def test_lift_is_replanned_when_closing_moved_the_arm(world, planner):
+    world.reset_scene("fruit", seed=3)
+    cloud = world.object_cloud()
+    arm = _NudgedArm(world, 0.1)
+    plan = planner.plan(cloud, world.affordance_mask(cloud), arm.joint_positions())
+    assert plan.success, plan.message
+    outcome = execute_pick(arm, plan)  # the planned lift no longer starts at the arm
+    assert not outcome.success and outcome.stage == "lift"
+    assert "nothing was sent" in outcome.message and "Re-plan" in outcome.message
+    assert not world.object_lifted(0.05)
+
+    world.reset_scene("fruit", seed=3)
+    arm = _NudgedArm(world, 0.1)
+    plan = planner.plan(cloud, world.affordance_mask(cloud), arm.joint_positions())
+    outcome = execute_pick(arm, plan, replan_lift=planner.plan_lift)
+    assert outcome.success, outcome.message
+    assert world.object_held() and world.object_lifted(0.08)
+    # The re-planned lift went straight up from where closing left the hand.
+    assert abs(arm.joint_positions()[6] - plan.q_lift[6]) > 0.05
+
+
+def test_lift_is_not_replanned_after_a_large_displacement(world, planner):
+    world.reset_scene("fruit", seed=3)
+    cloud = world.object_cloud()
+    arm = _NudgedArm(world, 0.5)
+    plan = planner.plan(cloud, world.affordance_mask(cloud), arm.joint_positions())
+    assert plan.success, plan.message
+    calls = []
+    outcome = execute_pick(arm, plan, replan_lift=lambda q: calls.append(q) or plan.lift)
+    assert not outcome.success and outcome.stage == "lift"
+    assert "no lift was sent" in outcome.message and not calls
+    assert not world.object_lifted(0.02)
+
+
+def test_plan_lift_goes_straight_up_within_the_limits(planner):
+    q = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 1.9, 0.785])
+    lift = planner.plan_lift(q)
+    assert isinstance(lift, JointTrajectoryData), lift
+    np.testing.assert_allclose(lift.positions[0], q, atol=1e-9)
+    start, end = planner.kinematics.fk(q), planner.kinematics.fk(lift.positions[-1])
+    np.testing.assert_allclose(end[:3, 3] - start[:3, 3], [0, 0, planner.config.lift_height],
+                               atol=2e-3)  # fmt: skip
+    np.testing.assert_allclose(end[:3, :3], start[:3, :3], atol=1e-2)
+    assert "7 finite" in planner.plan_lift(np.full(7, np.nan))

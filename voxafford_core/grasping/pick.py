@@ -3,16 +3,25 @@
 The sequence is open → approach → close → lift → check. Every failure stops the arm where it
 is (holding position) and says what went wrong; the gripper stays closed on a held object.
 The slip check uses only the gripper width, so it works on a real arm as well.
+
+Closing the fingers can push the hand (and the arm) away from the planned grasp configuration;
+the planned lift then no longer starts where the arm is and the arm refuses it. With a
+``replan_lift`` function (:meth:`GraspPlanner.plan_lift`) the lift is planned again from the
+arm's state when it moved less than ``PickConfig.max_replan_gap_rad``; the new lift is checked
+like any other trajectory.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+
+import numpy as np
 
 from voxafford_core.config import check_positive, check_range, param
 from voxafford_core.grasping.arm import ArmInterface
 from voxafford_core.grasping.planner import GraspPlan
-from voxafford_core.grasping.trajectory import TrajectoryLimitError
+from voxafford_core.grasping.trajectory import JointTrajectoryData, TrajectoryLimitError
 
 
 @dataclass
@@ -26,11 +35,17 @@ class PickConfig:
     max_width_loss: float = param(
         0.006, description="Width lost during the lift beyond which the object slipped (m)"
     )
+    max_replan_gap_rad: float = param(
+        0.3,
+        description="Largest joint displacement after closing for which the lift is re-planned "
+        "from the arm's state (rad); beyond it the pick stops",
+    )
 
     def __post_init__(self) -> None:
         check_range("PickConfig", "grasp_force", self.grasp_force, 1.0, 140.0)
         check_positive("PickConfig", "min_grasp_width", self.min_grasp_width)
         check_positive("PickConfig", "max_width_loss", self.max_width_loss)
+        check_positive("PickConfig", "max_replan_gap_rad", self.max_replan_gap_rad)
 
 
 @dataclass
@@ -45,9 +60,16 @@ class PickOutcome:
 
 
 def execute_pick(
-    arm: ArmInterface, plan: GraspPlan, config: PickConfig | None = None
+    arm: ArmInterface,
+    plan: GraspPlan,
+    config: PickConfig | None = None,
+    *,
+    replan_lift: Callable[[np.ndarray], JointTrajectoryData | str] | None = None,
 ) -> PickOutcome:
-    """Run ``plan`` on ``arm``. Never raises for a fault; the arm is left holding still."""
+    """Run ``plan`` on ``arm``. Never raises for a fault; the arm is left holding still.
+
+    ``replan_lift(q) -> trajectory or reason`` re-plans the lift when closing moved the arm
+    (see the module docstring); without it such a lift is refused by the arm."""
     cfg = config or PickConfig()
     if not plan.success or plan.approach is None or plan.lift is None:
         arm.stop()
@@ -71,8 +93,33 @@ def execute_pick(
             width,
             width,
         )
+    lift = plan.lift
+    gap = float(np.abs(arm.joint_positions() - lift.positions[0]).max())
+    if replan_lift is not None and gap > arm.trajectory_config.start_tolerance_rad:
+        if gap > cfg.max_replan_gap_rad:
+            arm.stop()
+            return PickOutcome(
+                False,
+                "lift",
+                f"closing moved the arm {gap:.3f} rad from the grasp configuration (more than "
+                f"{cfg.max_replan_gap_rad:.2f}); no lift was sent",
+                width,
+                arm.gripper_width(),
+            )
+        replanned = replan_lift(arm.joint_positions())
+        if isinstance(replanned, str):
+            arm.stop()
+            return PickOutcome(
+                False,
+                "lift",
+                f"closing moved the arm {gap:.3f} rad and the lift could not be re-planned: "
+                f"{replanned}",
+                width,
+                arm.gripper_width(),
+            )
+        lift = replanned
     try:
-        result = arm.execute(plan.lift)
+        result = arm.execute(lift)
     except TrajectoryLimitError as exc:
         arm.stop()
         return PickOutcome(False, "lift", str(exc), width, arm.gripper_width())

@@ -184,6 +184,31 @@ class GraspPlanner:
             timings=timings,
         )
 
+    def plan_lift(self, current_q: np.ndarray) -> JointTrajectoryData | str:
+        """A checked lift straight up by ``lift_height`` from ``current_q (7,)``, or the reason
+        there is none. For a grasp that left the arm away from the planned grasp configuration
+        (the hand pushed aside by the object or the table while closing)."""
+        cfg = self.config
+        q = np.asarray(current_q, dtype=float).reshape(-1)
+        if q.shape != (7,) or not np.isfinite(q).all():
+            return f"current_q must be 7 finite joint positions, got {q.tolist()}"
+        start = self.kinematics.fk(q)
+        goal = start.copy()
+        goal[2, 3] += cfg.lift_height
+        up = self._cartesian_path(q, start, goal)
+        if isinstance(up, str):
+            return f"no straight lift from the current state: {up}"
+        try:
+            lift = JointTrajectoryData.concatenate(
+                [plan_segment(a, b, self._slow) for a, b in itertools.pairwise(up)]
+            )
+        except TrajectoryGenerationError as exc:
+            return str(exc)
+        check = check_limits(lift, cfg.trajectory.limits, cfg.trajectory.max_sample_gap_s)
+        if not check.ok:
+            return f"lift trajectory: {check.message}"
+        return lift
+
     def _plan_candidate(
         self, cand: GraspCandidate, current_q: np.ndarray
     ) -> GraspPlan | tuple[str, str]:
