@@ -156,9 +156,7 @@ class GraspNode(Node):
             return
         lifted_before = None if self._truth is None else bool(self._truth.get("lifted"))
         t2 = time.perf_counter()
-        outcome = execute_pick(
-            self.arm, plan, self.config.pick, replan_lift=self.planner.plan_lift
-        )
+        outcome = execute_pick(self.arm, plan, self.config.pick, replan_lift=self.planner.plan_lift)
         timings["execute"] = (time.perf_counter() - t2) * 1e3
         response.success, response.message = outcome.success, f"{outcome.stage}: {outcome.message}"
         if outcome.success and self.config.ground_truth_topic:
