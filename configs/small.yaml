@@ -1,10 +1,11 @@
-# The shipped `small` model: SmolLM2-135M-Instruct (first 8 layers, LoRA r=16) + small encoders,
-# sized to train on a shared 2-core CPU in about 45 minutes (stage 0 ~12, stage 1 ~13, stage 2
-# ~20; docs/results.md). Data: python -m voxafford_core.data.generate
+# The shipped `small` model: SmolLM2-135M-Instruct (all 30 layers, LoRA r=16) + small encoders,
+# sized to train on a shared 2-core CPU in about 70 minutes (stage 0 ~12, stage 1 ~13, stage 2
+# ~45 of which 11 fit the prompt head; docs/results.md). Data: python -m voxafford_core.data.generate
 #   --out /tmp/vtrain/data_seed1 --seed 1 --shapes-per-class 20 --val-fraction 0 --views-per-shape 2
 preset: small
 use_fusion: true
-llm_max_layers: 8        # speed knob: 30 layers cost ~4x more per step on this CPU
+llm_max_layers: 30       # all of them: open-set names land near their training synonyms only in
+                         # the last layers (bench/open_vocab_probe.py); 8 halves a step, quarters a query
 num_points: 1024         # the predictor resamples any cloud to this many points (FPS)
 model_seed: 0
 data_dir: /tmp/vtrain/data_seed1

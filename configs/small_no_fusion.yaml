@@ -4,7 +4,7 @@
 #   python -m voxafford_core.training.train --config configs/small_no_fusion.yaml --stage 2
 preset: small
 use_fusion: false
-llm_max_layers: 8
+llm_max_layers: 30
 num_points: 1024
 model_seed: 0
 init_from: /tmp/vtrain/small/stage1/model

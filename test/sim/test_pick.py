@@ -121,21 +121,24 @@ class _NudgedArm(PyBulletArm):
         return reached
 
 
-@pytest.mark.slow
-def test_lift_is_replanned_when_closing_moved_the_arm(world, planner):
+def _nudged_fruit_pick(world, planner, nudge: float) -> tuple[_NudgedArm, GraspPlan]:
     world.reset_scene("fruit", seed=3)
     cloud = world.object_cloud()
-    arm = _NudgedArm(world, 0.1)
+    arm = _NudgedArm(world, nudge)
     plan = planner.plan(cloud, world.affordance_mask(cloud), arm.joint_positions())
     assert plan.success, plan.message
+    return arm, plan
+
+
+@pytest.mark.slow
+def test_lift_is_replanned_when_closing_moved_the_arm(world, planner):
+    arm, plan = _nudged_fruit_pick(world, planner, 0.1)
     outcome = execute_pick(arm, plan)  # the planned lift no longer starts at the arm
     assert not outcome.success and outcome.stage == "lift"
     assert "nothing was sent" in outcome.message and "Re-plan" in outcome.message
     assert not world.object_lifted(0.05)
 
-    world.reset_scene("fruit", seed=3)
-    arm = _NudgedArm(world, 0.1)
-    plan = planner.plan(cloud, world.affordance_mask(cloud), arm.joint_positions())
+    arm, plan = _nudged_fruit_pick(world, planner, 0.1)
     outcome = execute_pick(arm, plan, replan_lift=planner.plan_lift)
     assert outcome.success, outcome.message
     assert world.object_held() and world.object_lifted(0.08)
@@ -144,11 +147,7 @@ def test_lift_is_replanned_when_closing_moved_the_arm(world, planner):
 
 
 def test_lift_is_not_replanned_after_a_large_displacement(world, planner):
-    world.reset_scene("fruit", seed=3)
-    cloud = world.object_cloud()
-    arm = _NudgedArm(world, 0.5)
-    plan = planner.plan(cloud, world.affordance_mask(cloud), arm.joint_positions())
-    assert plan.success, plan.message
+    arm, plan = _nudged_fruit_pick(world, planner, 0.5)
     calls = []
     outcome = execute_pick(arm, plan, replan_lift=lambda q: calls.append(q) or plan.lift)
     assert not outcome.success and outcome.stage == "lift"
