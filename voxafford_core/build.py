@@ -100,8 +100,10 @@ def small_config() -> VoxAffordConfig:
             lora_alpha=32,
             preamble=_CHATML_SHORT_PREAMBLE,
             query_template=_CHATML_QUERY,
-            # The first 8 of SmolLM2's 30 layers: 4x cheaper per query and training step on a
-            # CPU (query 89 ms instead of 267 ms here); the token mechanism is unchanged.
+            # The first 8 of SmolLM2's 30 layers: 4x cheaper per query on a CPU (query 89 ms
+            # instead of 267 ms here); the token mechanism is unchanged. The shipped checkpoint
+            # keeps all 30 (configs/small.yaml): open-set words reach their training synonyms
+            # only in the last layers (bench/open_vocab_probe.py).
             max_layers=8,
         ),
         voxel_encoder=VoxelEncoderConfig(
