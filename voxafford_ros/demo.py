@@ -2,7 +2,8 @@
 
 Starts ``sim_node``, ``affordance_node`` and ``grasp_node`` as separate processes, exactly as
 ``ros2 run voxafford_ros <node>`` would, asks ``/grasp_node/pick`` for the query, prints the
-outcome with per-stage timings and writes a picture of the scene with the predicted mask and
+outcome with per-stage timings, whether the grasp took the object by its true affordance
+region (sim_node's ground truth), and writes a picture of the scene with the predicted mask and
 the grasp. Logs of every node go to the output folder.
 
     make demo DEMO_ARGS="--object pan --query 'grasp the pan by its handle'"
@@ -18,6 +19,7 @@ from pathlib import Path
 from msg_adapters.geometry import pose_to_matrix
 from msg_adapters.point_cloud2 import cloud_to_xyz, read_field
 from voxafford_core import DEFAULT_CHECKPOINT
+from voxafford_core.grasping.pick import grasp_on_region
 from voxafford_core.scene_figure import save_pick_figure
 from voxafford_ros.launch import SimPickSession
 
@@ -72,6 +74,11 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     try:
         print(f"  nodes up in {time.monotonic() - t_start:.1f} s; waiting for the cameras ...")
+        try:  # before the wait: rendering the truth pauses the cameras
+            region = session.true_region(query)
+        except RuntimeError as exc:
+            region = None
+            print(f"  (no ground truth to judge the grasp by: {exc})")
         if not session.wait_for_clouds():
             print("error: affordance_node never received the camera clouds", file=sys.stderr)
             return 1
@@ -90,6 +97,14 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"  simulator: held={truth.get('held')} lifted={truth.get('lifted')} "
             f"gripper {1000 * truth.get('gripper_width', 0):.1f} mm"
+        )
+    if region is not None and reply.grasp_width > 0:
+        on_region, frac_a, frac_b = grasp_on_region(
+            pose_to_matrix(reply.grasp_pose.pose), float(reply.grasp_width), *region
+        )
+        print(
+            f"  grasp on the object's true affordance region: {'yes' if on_region else 'NO'} "
+            f"({frac_a:.0%} and {frac_b:.0%} of the points at the two contacts)"
         )
     print("  timings:")
     for t in reply.timings:

@@ -121,6 +121,9 @@ class SimPickSession:
             DetectAffordance, "/affordance_node/detect_affordance"
         )
         self._reset = self.node.create_client(ResetScene, "/sim_node/reset_scene")
+        self._region = self.node.create_client(
+            DetectAffordance, "/sim_node/ground_truth_affordance"
+        )
         try:
             self.procs.start(
                 "sim_node",
@@ -185,6 +188,17 @@ class SimPickSession:
         from voxafford_interfaces.srv import Pick
 
         return self.call(self._pick, Pick.Request(query=query), timeout_s)
+
+    def true_region(self, query: str, timeout_s: float = 60.0):
+        """The object's points as the cameras see them ``(N, 3)`` (base frame) and its true
+        affordance region ``(N,)`` bool, from sim_node's ground truth."""
+        from msg_adapters.point_cloud2 import cloud_to_xyz, read_field
+        from voxafford_interfaces.srv import DetectAffordance
+
+        reply = self.call(self._region, DetectAffordance.Request(query=query), timeout_s)
+        if not reply.success:
+            raise RuntimeError(f"no ground-truth region from sim_node: {reply.message}")
+        return cloud_to_xyz(reply.cloud, copy=True), read_field(reply.cloud, "mask").astype(bool)
 
     def truth(self) -> dict:
         msg = self.latest.get("truth")

@@ -34,6 +34,8 @@ def test_demo_runs_the_whole_loop(tmp_path) -> None:
     assert result.returncode in (0, 2), out[-4000:]
     assert "outcome:" in out and "timings:" in out, out[-4000:]
     assert "detection failed" not in out, out[-4000:]
+    if result.returncode == 0:  # a lift is judged against the true region too
+        assert "true affordance region: " in out, out[-4000:]
     assert (tmp_path / "pick.png").stat().st_size > 10_000
     for node in ("sim_node", "affordance_node", "grasp_node"):
         log = (tmp_path / f"{node}.log").read_text()

@@ -141,3 +141,40 @@ def execute_pick(
     return PickOutcome(
         True, "done", f"picked and lifted; gripper width {final * 1000:.1f} mm", width, final
     )
+
+
+def grasp_on_region(
+    pose: np.ndarray,
+    width: float,
+    points: np.ndarray,
+    mask: np.ndarray,
+    *,
+    radius: float = 0.01,
+) -> tuple[bool, float, float]:
+    """Whether a grasp took the object by the region ``mask (N,)`` of ``points (N, 3)``.
+
+    ``pose (4, 4)`` is the TCP in the points' frame (y the closing axis) and ``width`` the
+    distance between the contacts; the two contacts lie at ``±width/2`` along y. Each contact
+    is judged by the object points within ``radius`` of it (its 5 nearest points when none is
+    that close): the grasp is on the region when most of them are region points at both
+    contacts. Returns that and the region fraction at each contact. A pick benchmark uses it to
+    tell "grasped by its handle" from "grasped anywhere"."""
+    pose = np.asarray(pose, dtype=float)
+    points = np.asarray(points, dtype=float)
+    mask = np.asarray(mask, dtype=bool).reshape(-1)
+    if pose.shape != (4, 4):
+        raise ValueError(f"pose must be (4, 4), got {pose.shape}")
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) != len(mask) or not len(mask):
+        raise ValueError(
+            f"need points (N, 3) and mask (N,), N > 0; got {points.shape}, {mask.shape}"
+        )
+    fractions = []
+    for side in (-0.5, 0.5):
+        contact = pose[:3, 3] + side * float(width) * pose[:3, 1]
+        dist = np.linalg.norm(points - contact, axis=1)
+        near = dist <= radius
+        if not near.any():
+            near = np.zeros(len(dist), bool)
+            near[np.argsort(dist)[:5]] = True
+        fractions.append(float(mask[near].mean()))
+    return bool(min(fractions) >= 0.5), fractions[0], fractions[1]
