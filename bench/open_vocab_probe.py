@@ -26,6 +26,7 @@ import torch
 from voxafford_core.build import build_voxafford
 from voxafford_core.data.affordances import AFFORDANCES, CATEGORY_AFFORDANCES
 from voxafford_core.data.instructions import make_instruction
+from voxafford_core.modeling.voxafford import ridge_regression
 
 
 @torch.no_grad()
@@ -56,13 +57,11 @@ def probe_accuracy(
 ) -> float:
     """Fraction of ``test_items`` (category, affordance) whose probe answer is right."""
     mean, std = train_x.mean(0), train_x.std(0) + 1e-3
-    x = torch.cat([(train_x - mean) / std, torch.ones(len(train_x), 1)], dim=1).double()
-    y = torch.zeros(len(train_y), len(AFFORDANCES), dtype=torch.float64)
-    y[torch.arange(len(train_y)), torch.as_tensor(train_y)] = 1.0
-    gram = x.T @ x + ridge * len(x) * torch.eye(x.shape[1], dtype=torch.float64)
-    weight = torch.linalg.solve(gram, x.T @ y)
-    xt = torch.cat([(test_x - mean) / std, torch.ones(len(test_x), 1)], dim=1).double()
-    scores = (xt @ weight).numpy()
+    onehot = torch.zeros(len(train_y), len(AFFORDANCES), dtype=torch.float64)
+    onehot[torch.arange(len(train_y)), torch.as_tensor(train_y)] = 1.0
+    # The same regression as the prompt head's fit (VoxAfford.fit_prompt_head).
+    weight, bias = ridge_regression((train_x - mean) / std, onehot, ridge)
+    scores = (((test_x - mean) / std).double() @ weight.T + bias).numpy()
     right = 0
     for row, (category, affordance) in zip(scores, test_items):
         allowed = [AFFORDANCES.index(a) for a in CATEGORY_AFFORDANCES[category]]

@@ -27,6 +27,7 @@ from voxafford_core.grasping.trajectory import (
     TrajectoryGenerationError,
     check_limits,
     plan_segment,
+    plan_through,
 )
 
 # Rotation by pi about the TCP z axis: the same grasp with the fingers swapped.
@@ -199,9 +200,7 @@ class GraspPlanner:
         if isinstance(up, str):
             return f"no straight lift from the current state: {up}"
         try:
-            lift = JointTrajectoryData.concatenate(
-                [plan_segment(a, b, self._slow) for a, b in itertools.pairwise(up)]
-            )
+            lift = plan_through(up, self._slow)
         except TrajectoryGenerationError as exc:
             return str(exc)
         check = check_limits(lift, cfg.trajectory.limits, cfg.trajectory.max_sample_gap_s)
@@ -246,9 +245,7 @@ class GraspPlanner:
                 [plan_segment(current_q, q_pre, cfg.trajectory)]
                 + [plan_segment(a, b, self._slow) for a, b in itertools.pairwise(down)]
             )
-            lift_traj = JointTrajectoryData.concatenate(
-                [plan_segment(a, b, self._slow) for a, b in itertools.pairwise(up)]
-            )
+            lift_traj = plan_through(up, self._slow)
         except TrajectoryGenerationError as exc:
             return "limits", str(exc)
         for name, traj in (("approach", approach), ("lift", lift_traj)):
