@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from voxafford_core import DEFAULT_CHECKPOINT
+from voxafford_core.data.instructions import as_instruction
 from voxafford_core.modeling.voxafford import SceneEncoding, VoxAfford
 from voxafford_core.point_ops import farthest_point_sample, nearest_neighbor_map
 
@@ -119,7 +120,11 @@ class AffordancePredictor:
 
     # ----------------------------------------------------------------------------- query
     def query(self, text: str | Sequence[str]) -> np.ndarray:
-        """Per-point scores in [0, 1]: ``(N,)`` for a text, ``(Q, N)`` for a list of Q."""
+        """Per-point scores in [0, 1]: ``(N,)`` for a text, ``(Q, N)`` for a list of Q.
+
+        Each text is put in the training instructions' form first (:func:`as_instruction`:
+        capitalised, ending in a full stop), so ``"grasp the mug by its handle"`` and
+        ``"Grasp the mug by its handle."`` get the same mask."""
         if self._scene is None:
             raise ValueError("no scene set; call set_scene(points) before query()")
         single = isinstance(text, str)
@@ -130,7 +135,7 @@ class AffordancePredictor:
             if not isinstance(t, str) or not t.strip():
                 raise ValueError(f"query text must be a non-empty string, got {t!r}")
         with torch.inference_mode():
-            logits = self.model.decode(self._scene, texts).logits
+            logits = self.model.decode(self._scene, [as_instruction(t) for t in texts]).logits
             scores = torch.sigmoid(logits.float())[:, self._back_index]
         out = scores.cpu().numpy().astype(np.float32)
         return out[0] if single else out

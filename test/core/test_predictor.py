@@ -43,6 +43,16 @@ def test_batched_queries_match_single_ones(predictor):
     assert not np.allclose(batch[0], batch[1])
 
 
+def test_queries_are_read_in_the_training_form(predictor):
+    predictor.set_scene(_cloud(300))
+    plain = predictor.query("grasp the mug  by its handle")
+    np.testing.assert_array_equal(plain, predictor.query("Grasp the mug by its handle."))
+    # ... and the form is the model's input: the raw text gives other scores.
+    with torch.inference_mode():
+        raw = predictor.model.decode(predictor._scene, ["grasp the mug  by its handle"]).logits
+    assert not np.allclose(torch.sigmoid(raw)[0, predictor._back_index].numpy(), plain)
+
+
 @pytest.mark.parametrize("n", [1, 5, 256, 1000])
 def test_any_number_of_points(predictor, n):
     predictor.set_scene(_cloud(n, seed=n))

@@ -17,6 +17,7 @@ __all__ = [
     "TEMPLATES",
     "TEMPLATES_WITH_PART",
     "affordance_phrase",
+    "as_instruction",
     "make_answer",
     "make_instruction",
     "object_phrase",
@@ -137,6 +138,21 @@ def make_instruction(
         template = TEMPLATES[int(rng.integers(len(TEMPLATES)))]
     text = template.format(affordance=phrase, object=object_phrase(category), part=part)
     return text[0].upper() + text[1:]
+
+
+def as_instruction(text: str) -> str:
+    """``text`` in the form every training instruction has: whitespace runs made single spaces,
+    the first letter upper-case, and a full stop added unless it ends in ``.``, ``?`` or ``!``.
+
+    The LLM reads ``"grasp the pan by its handle"`` and ``"Grasp the pan by its handle."`` as
+    different token sequences, and only the second kind was ever trained on; queries from
+    people and other nodes are put in that form before the model sees them.
+    """
+    words = " ".join(str(text).split())
+    if not words:
+        return words
+    words = words[0].upper() + words[1:]
+    return words if words[-1] in ".?!" else words + "."
 
 
 def make_answer(category: str, affordance: str) -> str:

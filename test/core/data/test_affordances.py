@@ -18,6 +18,7 @@ from voxafford_core.data.affordances import (
 from voxafford_core.data.instructions import (
     TEMPLATES,
     affordance_phrase,
+    as_instruction,
     make_answer,
     make_instruction,
 )
@@ -117,3 +118,17 @@ def test_instructions() -> None:
     )
     with pytest.raises(ValueError, match="vocabulary"):
         affordance_phrase("grasp", "klingon")
+
+
+def test_queries_are_put_in_the_training_form() -> None:
+    assert as_instruction("grasp the mug by its handle") == "Grasp the mug by its handle."
+    assert as_instruction("  where can I  pour\tfrom it?  ") == "Where can I pour from it?"
+    assert as_instruction("Lift it!") == "Lift it!"
+    assert as_instruction("   ") == ""
+    # Every training instruction is already in that form.
+    rng = np.random.default_rng(1)
+    for category in ("mug", "pan", "knife", "chair"):
+        for affordance in CATEGORY_AFFORDANCES[category]:
+            for vocabulary in ("closed", "open"):
+                text = make_instruction(category, affordance, rng, vocabulary=vocabulary)
+                assert as_instruction(text) == text
