@@ -152,6 +152,11 @@ class TrainConfig:
         0, description="keep only the first N LLM layers (0: all); a speed knob of the model config"
     )
     num_points: int = param(0, description="points per object the model sees (0: the preset's)")
+    point_backbone_channels: tuple[int, ...] = param(
+        description="f_PB's width per stage, one Point Transformer block each (empty: the "
+        "preset's); more stages see further: each one has a quarter of the points",
+        factory=tuple,
+    )
     model_seed: int = param(0, description="seed of the model's randomly initialised parts")
     init_from: str = param(
         "", description="checkpoint directory whose weights start the run (e.g. share stages 0-1)"
@@ -202,6 +207,9 @@ class TrainConfig:
             out["language_model"] = {"max_layers": self.llm_max_layers}
         if self.num_points:
             out["num_points"] = self.num_points
+        if self.point_backbone_channels:
+            channels = tuple(int(c) for c in self.point_backbone_channels)
+            out["point_backbone"] = {"channels": channels, "blocks": (1,) * len(channels)}
         return out
 
 
