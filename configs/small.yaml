@@ -1,5 +1,5 @@
 # The shipped `small` model: SmolLM2-135M-Instruct (all 30 layers, LoRA r=16) + small encoders,
-# sized to train on a shared 2-core CPU in about 70 minutes (stage 0 ~12, stage 1 ~13, stage 2
+# sized to train on a shared 2-core CPU in about 80 minutes (stage 0 ~12, stage 1 ~20, stage 2
 # ~45 of which 11 fit the prompt head; docs/results.md). Data: python -m voxafford_core.data.generate
 #   --out /tmp/vtrain/data_seed1 --seed 1 --shapes-per-class 20 --val-fraction 0 --views-per-shape 2
 preset: small
@@ -7,6 +7,9 @@ use_fusion: true
 llm_max_layers: 30       # all of them: open-set names land near their training synonyms only in
                          # the last layers (bench/open_vocab_probe.py); 8 halves a step, quarters a query
 num_points: 1024         # the predictor resamples any cloud to this many points (FPS)
+point_backbone_channels: [64, 96, 128]  # f_PB in 3 stages (the preset: 2); with 2, stage 1
+                         # never learned the mug's handle (held-out part IoU 0.00 at 1500 steps;
+                         # at 2500: 0.42 with 2 stages, 0.63 with 3; all parts 0.62 / 0.63)
 model_seed: 0
 data_dir: /tmp/vtrain/data_seed1
 output_dir: /tmp/vtrain/small
@@ -23,12 +26,12 @@ stage0:
   pointbert_batch_size: 16
   pointbert_lr: 0.001
 stage1:                  # part segmentation of f_PB and f_AFD
-  steps: 1500
+  steps: 2500            # 1500 was short: held-out part IoU 0.55, 0.62 at 2500 (2-stage f_PB)
   prompt: part_embedding # a learned prompt per part name (see StageConfig.prompt)
   batch_size: 2          # shapes per step ...
   queries_per_shape: 4   # ... each asked for up to 4 of its parts
   lr: 0.001
-  query_lr_scale: 0.05
+  query_lr_scale: 0.05   # no effect with part_embedding: the part prompts train at lr
   warmup_steps: 10
   lambda_ce: 0.0
   lambda_bce: 2.0

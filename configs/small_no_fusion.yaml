@@ -6,6 +6,7 @@ preset: small
 use_fusion: false
 llm_max_layers: 30
 num_points: 1024
+point_backbone_channels: [64, 96, 128]  # the architecture of the full run's stage 1
 model_seed: 0
 init_from: /tmp/vtrain/small/stage1/model
 data_dir: /tmp/vtrain/data_seed1

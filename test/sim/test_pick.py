@@ -7,7 +7,7 @@ import pytest
 from sim.arm import PyBulletArm
 from voxafford_core.grasping.pick import PickConfig, execute_pick
 from voxafford_core.grasping.planner import GraspPlan, GraspPlanner
-from voxafford_core.grasping.trajectory import JointTrajectoryData, plan_segment
+from voxafford_core.grasping.trajectory import JointTrajectoryData, TrajectoryConfig, plan_segment
 
 
 @pytest.fixture(scope="module")
@@ -144,6 +144,22 @@ def test_lift_is_replanned_when_closing_moved_the_arm(world, planner):
     assert world.object_held() and world.object_lifted(0.08)
     # The re-planned lift went straight up from where closing left the hand.
     assert abs(arm.joint_positions()[6] - plan.q_lift[6]) > 0.05
+
+
+def test_lift_is_replanned_before_the_gap_reaches_the_arms_tolerance(world, planner):
+    # A gap within the arm's start tolerance may still grow past it as the hand settles.
+    nudge = 0.6 * TrajectoryConfig().start_tolerance_rad
+    arm, plan = _nudged_fruit_pick(world, planner, nudge)
+    calls = []
+
+    def replan(q):
+        calls.append(q)
+        return planner.plan_lift(q)
+
+    outcome = execute_pick(arm, plan, replan_lift=replan)
+    assert outcome.success, outcome.message
+    assert len(calls) == 1
+    assert abs(calls[0][6] - plan.lift.positions[0][6]) == pytest.approx(nudge, abs=0.004)
 
 
 def test_lift_is_not_replanned_after_a_large_displacement(world, planner):

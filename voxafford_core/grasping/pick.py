@@ -95,7 +95,10 @@ def execute_pick(
         )
     lift = plan.lift
     gap = float(np.abs(arm.joint_positions() - lift.positions[0]).max())
-    if replan_lift is not None and gap > arm.trajectory_config.start_tolerance_rad:
+    # Re-plan from half the arm's start tolerance: the hand still settles against the object
+    # after closing, and the arm checks the start again when the lift is sent (a pick of the
+    # benchmark measured 0.019 rad here and failed that second check at 0.020).
+    if replan_lift is not None and gap > 0.5 * arm.trajectory_config.start_tolerance_rad:
         if gap > cfg.max_replan_gap_rad:
             arm.stop()
             return PickOutcome(

@@ -27,6 +27,7 @@ def test_shipped_configs_load_and_validate():
     assert Path(ablation.init_from) == Path(full.output_dir) / "stage1" / "model"
     assert full.model_overrides()["ablation"] == {"use_fusion": True}
     assert ablation.model_overrides()["language_model"] == {"max_layers": full.llm_max_layers}
+    assert ablation.model_overrides()["point_backbone"] == full.model_overrides()["point_backbone"]
 
 
 def test_overrides_reach_nested_fields_and_parse_types(tmp_path):
@@ -38,11 +39,16 @@ def test_overrides_reach_nested_fields_and_parse_types(tmp_path):
     assert cfg.stage2.steps == 7 and cfg.stage2.lr == 0.01
     assert cfg.use_fusion is False and cfg.data_dir == "/x" and cfg.stage1.steps == 3
     wider = load_config(cfg_file, ["point_backbone_channels=[8,16,24]"])
-    assert wider.model_overrides()["point_backbone"] == {"channels": (8, 16, 24), "blocks": (1, 1, 1)}
+    assert wider.model_overrides()["point_backbone"] == {
+        "channels": (8, 16, 24),
+        "blocks": (1, 1, 1),
+    }
     from voxafford_core.build import build_voxafford
 
     model = build_voxafford("tiny", **wider.model_overrides())
-    assert model.config.point_backbone.channels == (8, 16, 24) and len(model.point_backbone.down) == 2
+    assert (
+        model.config.point_backbone.channels == (8, 16, 24) and len(model.point_backbone.down) == 2
+    )
     assert "point_backbone" not in cfg.model_overrides()
     with pytest.raises(ValueError, match="key=value"):
         apply_overrides({}, ["stage2.steps"])

@@ -32,6 +32,7 @@ def test_shipped_checkpoint_is_the_small_preset_and_fits_the_repository():
     trained = load_config(CONFIG)
     assert lm["max_layers"] == trained.llm_max_layers
     assert config["num_points"] == trained.num_points
+    assert config["point_backbone"]["channels"] == list(trained.point_backbone_channels)
     assert (DEFAULT_CHECKPOINT / "model.safetensors").stat().st_size < 50e6
 
 
