@@ -13,8 +13,8 @@ from voxafford_core.training.config import load_config
 
 CONFIG = Path(__file__).resolve().parents[3] / "configs" / "small.yaml"
 
-# Closed-vocabulary queries on four held-out shapes (17 queries: mean IoU 0.51, all-positive
-# 0.29); the full evaluation (docs/results.md) gives closed-set full-view mIoU^i 48.8.
+# Closed-vocabulary queries on four held-out shapes (17 queries: mean IoU 0.52, all-positive
+# 0.29); the full evaluation (docs/results.md) gives closed-set full-view mIoU^i 52.4.
 MIN_HELD_OUT_IOU = 0.35
 
 pytestmark = pytest.mark.skipif(
