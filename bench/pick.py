@@ -10,6 +10,7 @@ region (:func:`voxafford_core.grasping.pick.grasp_on_region`). "grasp the cup" a
 fruit" ask for the object, so any lift counts. The paper's real robot: 33 of 50.
 
     make bench-pick            # or: python bench/pick.py --trials 2 --objects mug pan
+    python bench/pick.py --objects pan --grasp-param planner.candidates.weight_object_center:=1.0
 
 Prints a success table and, as its last line, JSON
 ``{"successes": S, "trials": T, "per_object": {...}}``; ``lifted_off_region`` counts the lifts
@@ -49,6 +50,13 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="masks from the simulator's ground truth instead of the model (the robot side alone)",
     )
+    parser.add_argument(
+        "--grasp-param",
+        action="append",
+        default=[],
+        metavar="NAME:=VALUE",
+        help="a grasp_node parameter, e.g. planner.candidates.weight_object_center:=1.0",
+    )
     args = parser.parse_args(argv)
 
     out = Path(args.out).resolve()
@@ -59,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         seed=args.seed,
         model=model_params(args.checkpoint),
         camera_scale=args.camera_scale,
+        grasp_params=tuple(args.grasp_param),
         detect_service=(
             "/sim_node/ground_truth_affordance"
             if args.ground_truth

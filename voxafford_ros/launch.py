@@ -88,6 +88,7 @@ class SimPickSession:
         model: tuple[str, ...] = (),
         camera_scale: float = 0.5,
         detect_service: str = "/affordance_node/detect_affordance",
+        grasp_params: tuple[str, ...] = (),
         start_timeout_s: float = 240.0,
     ) -> None:
         import rclpy
@@ -142,7 +143,7 @@ class SimPickSession:
                 "perception.max_cloud_age_s:=2.0",  # simulated cameras render at a few Hz
                 *model,
             )
-            self.procs.start("grasp_node", f"detect_service:={detect_service}")
+            self.procs.start("grasp_node", f"detect_service:={detect_service}", *grasp_params)
             for client in (self._reset, self._detect, self._pick):
                 while not client.wait_for_service(timeout_sec=0.5):
                     self._wait_step(deadline, f"{client.srv_name}")
