@@ -19,11 +19,10 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import replace
 
 import numpy as np
 
-from sim.cameras import rig_calibration
+from sim.cameras import optical_frame, rig_calibration
 from sim.world import SimWorld, SimWorldConfig
 from voxafford_core.detector import AffordanceDetector, DetectorConfig
 from voxafford_ros.demo import OBJECT_QUERIES
@@ -45,10 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--camera-scale", type=float, default=0.5)
     args = parser.parse_args(argv)
 
-    world_cfg = SimWorldConfig()
-    cam = world_cfg.cameras.camera
-    scaled = cam.scaled(round(cam.width * args.camera_scale), round(cam.height * args.camera_scale))
-    world_cfg = replace(world_cfg, cameras=replace(world_cfg.cameras, camera=scaled))
+    world_cfg = SimWorldConfig().with_camera_scale(args.camera_scale)
     rows: dict[str, list[dict]] = {obj: [] for obj in args.objects}
     with SimWorld(world_cfg) as world:
         detector = AffordanceDetector(
@@ -60,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
                 seed = args.seed + trial
                 world.reset_scene(obj, seed=seed)
                 clouds = {
-                    f"{f.name}_optical_frame": f.points_camera for f in world.cameras.render_all()
+                    optical_frame(f.name): f.points_camera for f in world.cameras.render_all()
                 }
                 t0 = time.perf_counter()
                 det = detector.detect(clouds, query)

@@ -303,15 +303,17 @@ class CameraRig:
         return ok
 
 
-def rig_calibration(rig: CameraRig, base_frame: str = "panda_link0") -> Calibration:
-    """The rig's extrinsics as the perception front end reads them.
+def optical_frame(name: str) -> str:
+    """The ``frame_id`` of camera ``name``'s clouds."""
+    return f"{name}_optical_frame"
 
-    Camera ``name``'s clouds carry ``frame_id = f"{name}_optical_frame"``.
-    """
+
+def rig_calibration(rig: CameraRig, base_frame: str = "panda_link0") -> Calibration:
+    """The rig's extrinsics as the perception front end reads them (see :func:`optical_frame`)."""
     return Calibration(
         base_frame,
         [
-            CameraExtrinsics(name, f"{name}_optical_frame", t)
+            CameraExtrinsics(name, optical_frame(name), t)
             for name, t in zip(rig.config.names, rig.poses)
         ],
     )

@@ -13,7 +13,7 @@ import tempfile
 import time
 import weakref
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pybullet as p
@@ -70,6 +70,14 @@ class SimWorldConfig:
         for name in ("object_lateral_friction", "finger_lateral_friction"):
             check_positive("SimWorldConfig", name, getattr(self, name))
         check_range("SimWorldConfig", "settle_steps", self.settle_steps, 0, 100_000)
+
+    def with_camera_scale(self, scale: float) -> SimWorldConfig:
+        """This config with every camera's image scaled by ``scale`` (intrinsics with it)."""
+        if scale == 1.0:
+            return self
+        cam = self.cameras.camera
+        scaled = cam.scaled(round(cam.width * scale), round(cam.height * scale))
+        return replace(self, cameras=replace(self.cameras, camera=scaled))
 
 
 class SimWorld:

@@ -24,7 +24,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +40,7 @@ from msg_adapters.geometry import matrix_to_pose
 from msg_adapters.joints import arrays_to_joint_state, joint_trajectory_to_arrays
 from msg_adapters.point_cloud2 import create_cloud
 from sim.arm import PyBulletArm
-from sim.cameras import intrinsics, write_calibration_yaml
+from sim.cameras import intrinsics, optical_frame, write_calibration_yaml
 from sim.objects import CATEGORIES
 from sim.world import SimWorld, SimWorldConfig
 from voxafford_core.config import check_choice, check_positive, check_range, param
@@ -96,13 +96,7 @@ class SimNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("sim_node", **kwargs)
         self.config = cfg = declare_config(self, SimNodeConfig)
-        world_cfg = cfg.world
-        if cfg.camera_scale != 1.0:
-            cam = world_cfg.cameras.camera
-            scaled = cam.scaled(
-                round(cam.width * cfg.camera_scale), round(cam.height * cfg.camera_scale)
-            )
-            world_cfg = replace(world_cfg, cameras=replace(world_cfg.cameras, camera=scaled))
+        world_cfg = cfg.world.with_camera_scale(cfg.camera_scale)
         self._world_cfg = world_cfg
         cam = world_cfg.cameras.camera
         names = world_cfg.cameras.names
@@ -247,7 +241,7 @@ class SimNode(Node):
         for i, name in enumerate(rig.names):
             frame = rig.render(i)
             stamp = self.get_clock().now().to_msg()
-            frame_id = f"{name}_optical_frame"
+            frame_id = optical_frame(name)
             h, w = frame.depth.shape
             cloud = create_cloud(
                 frame.points_camera.reshape(h, w, 3), frame_id=frame_id, stamp=stamp

@@ -4,7 +4,8 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from sim.cameras import CameraConfig, write_calibration_yaml
+from sim.cameras import CameraConfig, optical_frame, write_calibration_yaml
+from sim.world import SimWorldConfig
 from voxafford_core.perception.calibration import load_calibration
 
 
@@ -23,6 +24,14 @@ def test_default_camera_is_femto_bolt_like():
     hfov = 2 * np.degrees(np.arctan(cam.width / 2 / cam.fx))
     vfov = 2 * np.degrees(np.arctan(cam.height / 2 / cam.fy))
     assert 60 < hfov < 70 and 55 < vfov < 65
+
+
+def test_world_config_scales_every_camera():
+    cfg = SimWorldConfig()
+    half = cfg.with_camera_scale(0.5).cameras.camera
+    assert (half.width, half.height) == (320, 288)
+    assert (half.fx, half.cx, half.cy) == (252.0, 160.0, 144.0)
+    assert cfg.with_camera_scale(1.0) is cfg and cfg.cameras.camera.width == 640
 
 
 def test_rig_has_three_cameras_around_the_object(scene):
@@ -100,7 +109,7 @@ def test_calibration_yaml_round_trip(scene, tmp_path):
     assert calibration.base_frame == "panda_link0"
     assert sorted(c.name for c in calibration.cameras) == ["camera_0", "camera_1", "camera_2"]
     for name, t in zip(scene.cameras.names, scene.cameras.poses):
-        np.testing.assert_allclose(calibration.transform(f"{name}_optical_frame"), t, atol=1e-9)
+        np.testing.assert_allclose(calibration.transform(optical_frame(name)), t, atol=1e-9)
 
 
 def test_egl_renderer_back_projects_exactly_where_it_loads():
