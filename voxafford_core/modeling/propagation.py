@@ -30,14 +30,37 @@ class AffordancePrompt(nn.Module):
         self.norm = nn.LayerNorm(dim)
 
     @torch.no_grad()
-    def reset_to_identity(self, norm_weight: torch.Tensor, norm_bias: torch.Tensor) -> None:
-        """Start as ``p_aff = LayerNorm(mean_j T_j)`` with the given affine LayerNorm: ``f_q``
-        the identity and the aggregation's output projection zero (it still learns)."""
-        nn.init.eye_(self.f_q.weight)
+    def reset_to_identity(
+        self, norm_weight: torch.Tensor, norm_bias: torch.Tensor, *, share: float = 0.5
+    ) -> None:
+        """Start as ``p_aff = LayerNorm(mean_j T_j)`` with the given affine LayerNorm while the
+        fusion is still the identity (T_hat = T), with the prompt tokens' path open.
+
+        ``f_q`` becomes ``(1 - share) I`` and the aggregation the plain mean of the prompt
+        tokens scaled by ``share``: for attention a zero query projection (uniform weights),
+        identity values and ``share I`` out; for concat ``share / K`` per token. A zero
+        aggregation would also start at ``LayerNorm(mean_j T_j)``, but then the fusion's
+        W_j, its gates and the aggregation all sit behind a zero and get no gradient: the
+        fusion never leaves its start (it did not in 600 steps, docs/results.md).
+        """
+        if not 0.0 < share < 1.0:
+            raise ValueError(f"share must be in (0, 1), got {share}")
+        dim = self.f_q.weight.shape[0]
+        eye = torch.eye(dim, dtype=self.f_q.weight.dtype, device=self.f_q.weight.device)
+        self.f_q.weight.copy_((1.0 - share) * eye)
         nn.init.zeros_(self.f_q.bias)
-        out = self.cross_attn.attn.out_proj if self.aggregation == "attention" else self.concat_proj
-        nn.init.zeros_(out.weight)
-        nn.init.zeros_(out.bias)
+        if self.aggregation == "attention":
+            attn = self.cross_attn.attn
+            nn.init.zeros_(attn.q_proj.weight)
+            nn.init.zeros_(attn.q_proj.bias)
+            attn.v_proj.weight.copy_(eye)
+            nn.init.zeros_(attn.v_proj.bias)
+            attn.out_proj.weight.copy_(share * eye)
+            nn.init.zeros_(attn.out_proj.bias)
+        else:
+            k = self.concat_proj.weight.shape[1] // dim
+            self.concat_proj.weight.copy_((share / k) * eye.repeat(1, k))
+            nn.init.zeros_(self.concat_proj.bias)
         self.norm.weight.copy_(norm_weight.to(self.norm.weight))
         self.norm.bias.copy_(norm_bias.to(self.norm.bias))
 

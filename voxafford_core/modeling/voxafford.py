@@ -37,6 +37,7 @@ STAGE_GROUPS: dict[int, tuple[str, ...]] = {
         "scene_projector",
         "token_projection",
         "propagation",
+        "injection",
         "point_backbone",
         "decoder",
     ),
@@ -47,6 +48,7 @@ STAGE_GROUPS: dict[int, tuple[str, ...]] = {
         "token_projection",
         "fusion",
         "propagation",
+        "injection",
         "point_backbone",
         "decoder",
     ),
@@ -225,7 +227,7 @@ class VoxAfford(nn.Module):
             return "point_encoder_frozen"
         if top == "voxel_encoder":
             return "voxel_encoder_frozen"
-        if top in ("prompt", "injection"):
+        if top == "prompt":
             return "propagation"
         return top
 
@@ -378,10 +380,11 @@ class VoxAfford(nn.Module):
         pre-normalisation prompts (stage 1's part prompts) and ``norm_weight`` / ``norm_bias
         (D,)`` the affine part of their LayerNorm. The token projection's last layer becomes
         the ridge solution from the features to the targets (``ridge`` relative to the mean
-        feature variance); the prompt's ``f_q`` starts as the identity and its token
-        aggregation at zero, so ``p_aff = LayerNorm(mean_j T_j)`` at first and the fusion's
-        part of the prompt grows from zero, as the injection's does. Returns the relative
-        residual of the fit on these queries.
+        feature variance); the prompt starts as half ``f_q`` (half the identity) and half the
+        plain mean of the prompt tokens (:meth:`AffordancePrompt.reset_to_identity`), so
+        ``p_aff = LayerNorm(mean_j T_j)`` while the fusion is the identity, and the fusion's
+        gradient reaches it from the first step. Returns the relative residual of the fit on
+        these queries.
         """
         if features.dim() != 2 or targets.shape != (features.shape[0], self.config.decoder.dim):
             raise ValueError(

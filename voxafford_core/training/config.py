@@ -101,6 +101,11 @@ class StageConfig:
         description="stage 1's part-prompt file for lambda_align and fit_prompt_head "
         "('': OUTPUT/stage1/part_prompts.safetensors of this run)",
     )
+    sampling: str = param(
+        "random",
+        description="how a cloud is cut to num_points: 'random' subsets or 'fps' "
+        "(farthest-point sampling from a random first point, as the predictor samples)",
+    )
     lambda_bce: float = param(2.0, description="weight of the per-point BCE")
     lambda_dice: float = param(0.5, description="weight of the dice loss")
     pos_weight: float = param(1.0, description="BCE weight of positive points (1: plain BCE)")
@@ -118,6 +123,7 @@ class StageConfig:
         check_positive(owner, "pos_weight", self.pos_weight)
         check_positive(owner, "query_lr_scale", self.query_lr_scale)
         check_choice(owner, "prompt", self.prompt, ("llm", "part_embedding"))
+        check_choice(owner, "sampling", self.sampling, ("random", "fps"))
         for name in (
             "weight_decay",
             "grad_clip",
@@ -157,6 +163,12 @@ class TrainConfig:
         "preset's); more stages see further: each one has a quarter of the points",
         factory=tuple,
     )
+    gate_bias_init: float = param(
+        -3.0,
+        description="initial b_j of the fusion's compatibility gates (-3: alpha_j = 0.05; 0: "
+        "0.5). W_j starts at zero either way, so T_hat = T at the start; at -3 the gate also "
+        "holds the fusion's output and its gradient to a twentieth",
+    )
     model_seed: int = param(0, description="seed of the model's randomly initialised parts")
     init_from: str = param(
         "", description="checkpoint directory whose weights start the run (e.g. share stages 0-1)"
@@ -185,6 +197,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         owner = "TrainConfig"
         check_choice(owner, "mixed_precision", self.mixed_precision, ("no", "bf16"))
+        check_range(owner, "gate_bias_init", self.gate_bias_init, -20.0, 20.0)
         if self.llm_max_layers < 0:
             raise ValueError(f"{owner}.llm_max_layers must be >= 0, got {self.llm_max_layers}")
         if self.num_points < 0:
@@ -202,7 +215,11 @@ class TrainConfig:
 
     def model_overrides(self) -> dict[str, Any]:
         """The overrides of :func:`voxafford_core.build.preset_config` this run asks for."""
-        out: dict[str, Any] = {"seed": self.model_seed, "ablation": {"use_fusion": self.use_fusion}}
+        out: dict[str, Any] = {
+            "seed": self.model_seed,
+            "ablation": {"use_fusion": self.use_fusion},
+            "fusion": {"gate_bias_init": self.gate_bias_init},
+        }
         if self.llm_max_layers:
             out["language_model"] = {"max_layers": self.llm_max_layers}
         if self.num_points:

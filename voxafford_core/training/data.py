@@ -24,6 +24,7 @@ from voxafford_core.data.datasets import AffordanceDataset, AffordanceDatasetCon
 from voxafford_core.data.instructions import object_phrase
 from voxafford_core.data.readers import read_affordancenet, read_partnet
 from voxafford_core.data.shapes import CATEGORIES
+from voxafford_core.point_ops import farthest_point_sample
 
 PART_TEMPLATES: tuple[str, ...] = (
     "segment the {part} of the {object}.",
@@ -149,13 +150,28 @@ def batch_indices(
     return out
 
 
-def subsample(points: torch.Tensor, num: int, generator: torch.Generator) -> torch.Tensor:
-    """Indices ``(num,)`` of a random subset of ``points (N, 3)`` (all when N <= num, padded
-    with repeats when N < num)."""
+SAMPLINGS = ("random", "fps")
+
+
+def subsample(
+    points: torch.Tensor, num: int, generator: torch.Generator, *, method: str = "random"
+) -> torch.Tensor:
+    """Indices ``(num,)`` of a subset of ``points (N, 3)`` (all when N <= num, padded with
+    repeats when N < num).
+
+    ``method='random'``: a uniformly random subset. ``'fps'``: farthest-point sampling from a
+    random first point, in FPS order: what the predictor feeds the model at inference (from
+    point 0), so training sees the same even density and point order.
+    """
+    if method not in SAMPLINGS:
+        raise ValueError(f"sampling method must be one of {SAMPLINGS}, got {method!r}")
     n = points.shape[0]
     if n == num:
         return torch.arange(n)
     if n > num:
+        if method == "fps":
+            start = int(torch.randint(0, n, (1,), generator=generator))
+            return farthest_point_sample(points.unsqueeze(0), num, start=start)[0]
         return torch.randperm(n, generator=generator)[:num]
     extra = torch.randint(0, n, (num - n,), generator=generator)
     return torch.cat([torch.arange(n), extra])

@@ -57,6 +57,9 @@ PART_PROMPTS_FILE = "part_prompts.safetensors"  # stage 1's learned part prompts
 # The groups that carry a query to f_AFD. At the same learning rate as f_PB / f_AFD they learn
 # first to make every query's prompt alike (a prompt the decoder cannot read yet only adds
 # noise), within about 25 steps, after which the decoder has nothing left to read.
+# The query path trains at stage.query_lr_scale x lr. The feature injection (its own group)
+# is not on it: its f_zero starts at zero, and at 0.1 x lr it had barely moved after 600 steps
+# (weight norm 0.06), so the per-point conditioning of Eq. (5) never took part.
 QUERY_PATH = ("lora", "aff_tokens", "scene_projector", "token_projection", "propagation")
 PROMPT_FIT_SHAPES = 480  # shapes whose queries fit the prompt head (stage2.fit_prompt_head)
 RIDGES = (1e-3, 1e-2, 1e-1, 1.0, 10.0)  # candidate ridges of the prompt-head fit, relative
@@ -91,12 +94,12 @@ def _trim(items: list, max_samples: int) -> list:
 
 
 def _stack_points(
-    clouds: Sequence[np.ndarray], num: int, generator: torch.Generator
+    clouds: Sequence[np.ndarray], num: int, generator: torch.Generator, method: str = "random"
 ) -> tuple[torch.Tensor, list]:
     out, picks = [], []
     for pts in clouds:
         t = torch.from_numpy(np.asarray(pts, dtype=np.float32))
-        idx = subsample(t, num, generator)
+        idx = subsample(t, num, generator, method=method)
         out.append(t[idx])
         picks.append(idx)
     return torch.stack(out), picks
@@ -361,7 +364,7 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
                 instructions.append(r[1])
                 targets.append(np.asarray(r[2], dtype=np.float32))
                 scene_index.append(j)
-        pts, picks = _stack_points(clouds, num, gen)
+        pts, picks = _stack_points(clouds, num, gen, sc.sampling)
         target = torch.stack([torch.from_numpy(t)[picks[j]] for t, j in zip(targets, scene_index)])
         return pts, instructions, target, torch.tensor(scene_index), chosen
 

@@ -78,6 +78,7 @@ def test_stage2_gradients_reach_every_trainable_part_and_no_frozen_one():
         "token_projection",
         "fusion",
         "propagation",
+        "injection",
         "point_backbone",
         "decoder",
     }
@@ -93,6 +94,7 @@ def test_stage1_trains_backbone_decoder_and_query_adapters_not_fusion_or_backbon
         "scene_projector",
         "token_projection",
         "propagation",
+        "injection",
         "point_backbone",
         "decoder",
     }
@@ -292,7 +294,10 @@ def test_token_projection_calibration_standardises_the_states_once():
 
 def test_fitted_prompt_head_makes_each_query_prompt_its_target():
     model = tiny().eval()
-    perturb_zero_inits(model)  # the fit must also reset the prompt's aggregation to zero
+    perturb_zero_inits(model)  # the fit must also reset the prompt's aggregation ...
+    with torch.no_grad():
+        for w in model.fusion.W:  # ... while the fusion is the identity, as stage 1 leaves it
+            w.weight.zero_()
     pts = cloud(2)
     texts = ["grasp the mug", "pour", "cut it", "open", "lift the pan", "wrap it"]
     index = torch.tensor([0, 0, 0, 1, 1, 1])
@@ -311,6 +316,14 @@ def test_fitted_prompt_head_makes_each_query_prompt_its_target():
         out = model(pts, texts, labels_text=False, scene_index=index)
     expected = torch.nn.functional.layer_norm(targets, (dim,), norm_w, norm_b)
     assert torch.allclose(out.aux["prompt"][:, 0], expected, atol=1e-3)
+    # The fusion's path to the prompt is open from the start: W_j and the gates get gradient
+    # (with a zero aggregation they would get none, and the fusion would never train).
+    out = model(pts, texts, labels_text=False, scene_index=index)
+    out.aux["prompt"].pow(3).sum().backward()
+    for w in model.fusion.W:
+        assert w.weight.grad is not None and float(w.weight.grad.abs().max()) > 1e-6
+    assert float(model.prompt.cross_attn.attn.q_proj.weight.grad.abs().max()) > 1e-6
+    model.zero_grad()
     # A heavy ridge shrinks the fit towards the mean target: the residual grows.
     assert model.fit_prompt_head(features, targets, norm_w, norm_b, ridge=1e3) > 0.5
     with pytest.raises(ValueError, match="targets"):

@@ -50,6 +50,12 @@ def test_overrides_reach_nested_fields_and_parse_types(tmp_path):
         model.config.point_backbone.channels == (8, 16, 24) and len(model.point_backbone.down) == 2
     )
     assert "point_backbone" not in cfg.model_overrides()
+    opened = load_config(cfg_file, ["gate_bias_init=0.0"])
+    model = build_voxafford("tiny", **opened.model_overrides())
+    assert all(float(g.w.bias) == 0.0 for g in model.fusion.gates)
+    assert float(build_voxafford("tiny", **cfg.model_overrides()).fusion.gates[0].w.bias) == -3.0
+    with pytest.raises(ValueError, match="sampling"):
+        load_config(cfg_file, ["stage2.sampling=grid"])
     with pytest.raises(ValueError, match="key=value"):
         apply_overrides({}, ["stage2.steps"])
     with pytest.raises(ValueError, match="no fields"):

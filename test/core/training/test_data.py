@@ -53,6 +53,23 @@ def test_subsample_keeps_or_pads():
     assert len(up) == 9 and up[:5].tolist() == [0, 1, 2, 3, 4] and up.max() < 5
 
 
+def test_fps_subsample_spreads_points_from_a_random_start():
+    # A dense clump of 90 points and 10 far-apart ones: FPS keeps every far point, a random
+    # subset of 12 keeps about one of them.
+    rng = np.random.default_rng(0)
+    far = np.stack([np.arange(10) * 1.0, np.zeros(10), np.zeros(10)], 1) + 5.0
+    pts = torch.from_numpy(np.concatenate([rng.normal(0, 0.01, (90, 3)), far]).astype(np.float32))
+    gen = torch.Generator().manual_seed(0)
+    starts = set()
+    for _ in range(4):
+        idx = subsample(pts, 12, gen, method="fps")
+        assert len(set(idx.tolist())) == 12 and set(range(90, 100)) <= set(idx.tolist())
+        starts.add(int(idx[0]))
+    assert len(starts) > 1  # the first point (where f_PB's own FPS starts) is random
+    with pytest.raises(ValueError, match="sampling"):
+        subsample(pts, 12, gen, method="grid")
+
+
 def test_stage_items_from_generated_data(mini_data):
     clouds = stage0_clouds(mini_data)
     # 4 train shapes in PartNet format plus one partial view each.
