@@ -31,20 +31,20 @@ class AffordancePrompt(nn.Module):
 
     @torch.no_grad()
     def reset_to_identity(
-        self, norm_weight: torch.Tensor, norm_bias: torch.Tensor, *, share: float = 0.5
+        self, norm_weight: torch.Tensor, norm_bias: torch.Tensor, *, share: float = 0.0
     ) -> None:
         """Start as ``p_aff = LayerNorm(mean_j T_j)`` with the given affine LayerNorm while the
-        fusion is still the identity (T_hat = T), with the prompt tokens' path open.
+        fusion is still the identity (T_hat = T).
 
         ``f_q`` becomes ``(1 - share) I`` and the aggregation the plain mean of the prompt
         tokens scaled by ``share``: for attention a zero query projection (uniform weights),
-        identity values and ``share I`` out; for concat ``share / K`` per token. A zero
-        aggregation would also start at ``LayerNorm(mean_j T_j)``, but then the fusion's
-        W_j, its gates and the aggregation all sit behind a zero and get no gradient: the
-        fusion never leaves its start (it did not in 600 steps, docs/results.md).
+        identity values and ``share I`` out; for concat ``share / K`` per token. With
+        ``share = 0`` the aggregation starts at zero (the shipped model's start): the fusion's
+        W_j and gates then sit behind two zeros and get no gradient through the prompt until
+        the aggregation has grown; ``share > 0`` opens that path from the first step.
         """
-        if not 0.0 < share < 1.0:
-            raise ValueError(f"share must be in (0, 1), got {share}")
+        if not 0.0 <= share < 1.0:
+            raise ValueError(f"share must be in [0, 1), got {share}")
         dim = self.f_q.weight.shape[0]
         eye = torch.eye(dim, dtype=self.f_q.weight.dtype, device=self.f_q.weight.device)
         self.f_q.weight.copy_((1.0 - share) * eye)

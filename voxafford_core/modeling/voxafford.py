@@ -372,6 +372,7 @@ class VoxAfford(nn.Module):
         norm_bias: torch.Tensor,
         *,
         ridge: float = 1e-2,
+        aggregation_share: float = 0.0,
     ) -> float:
         """Initialise the prompt head by least squares so that each query's p_aff starts near
         ``LayerNorm(target)`` (a linear probe fitted before fine-tuning, as LP-FT does).
@@ -380,11 +381,10 @@ class VoxAfford(nn.Module):
         pre-normalisation prompts (stage 1's part prompts) and ``norm_weight`` / ``norm_bias
         (D,)`` the affine part of their LayerNorm. The token projection's last layer becomes
         the ridge solution from the features to the targets (``ridge`` relative to the mean
-        feature variance); the prompt starts as half ``f_q`` (half the identity) and half the
-        plain mean of the prompt tokens (:meth:`AffordancePrompt.reset_to_identity`), so
-        ``p_aff = LayerNorm(mean_j T_j)`` while the fusion is the identity, and the fusion's
-        gradient reaches it from the first step. Returns the relative residual of the fit on
-        these queries.
+        feature variance); the prompt's ``f_q`` and token aggregation are reset so that
+        ``p_aff = LayerNorm(mean_j T_j)`` while the fusion is the identity, the aggregation
+        carrying ``aggregation_share`` of it (:meth:`AffordancePrompt.reset_to_identity`; 0: a
+        zero aggregation). Returns the relative residual of the fit on these queries.
         """
         if features.dim() != 2 or targets.shape != (features.shape[0], self.config.decoder.dim):
             raise ValueError(
@@ -399,7 +399,7 @@ class VoxAfford(nn.Module):
         last = self.token_projection.mlp.layers[-1]
         last.weight.copy_(weight.to(last.weight))
         last.bias.copy_(bias.to(last.bias))
-        self.prompt.reset_to_identity(norm_weight, norm_bias)
+        self.prompt.reset_to_identity(norm_weight, norm_bias, share=aggregation_share)
         y = targets.to(weight)
         fit = features.to(weight) @ weight.T + bias
         return float((fit - y).norm() / (y - y.mean(0)).norm().clamp_min(1e-12))

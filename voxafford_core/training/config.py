@@ -82,6 +82,12 @@ class StageConfig:
         "token projections, affordance prompt) as a fraction of lr; small values keep the "
         "prompts of different queries apart while f_PB and f_AFD learn to read them",
     )
+    injection_lr_scale: float = param(
+        0.0,
+        description="learning rate of the feature injection (Eq. 5) as a fraction of lr (0: "
+        "query_lr_scale's); its f_zero starts at zero, and at 0.1 x lr it had moved to a weight "
+        "norm of 0.06 after 600 steps (0.58 at 1.0)",
+    )
     lambda_ce: float = param(1.0, description="weight of the answer cross-entropy (stage 2)")
     lambda_align: float = param(
         0.0,
@@ -95,6 +101,12 @@ class StageConfig:
         description="stage 2 only: start by fitting the token projection's last layer by "
         "least squares so that each query's prompt begins at the stage-1 prompt of its "
         "affordance's parts (a linear probe before fine-tuning, LP-FT)",
+    )
+    prompt_mean_share: float = param(
+        0.0,
+        description="stage 2 with fit_prompt_head: the share of the fitted prompt that starts "
+        "in the token aggregation, as the plain mean of the enhanced tokens (0: a zero "
+        "aggregation; the fusion then gets no gradient through the prompt at first)",
     )
     prompt_teacher: str = param(
         "",
@@ -124,6 +136,11 @@ class StageConfig:
         check_positive(owner, "query_lr_scale", self.query_lr_scale)
         check_choice(owner, "prompt", self.prompt, ("llm", "part_embedding"))
         check_choice(owner, "sampling", self.sampling, ("random", "fps"))
+        check_range(owner, "prompt_mean_share", self.prompt_mean_share, 0.0, 0.99)
+        if self.injection_lr_scale < 0:
+            raise ValueError(
+                f"{owner}.injection_lr_scale must be >= 0, got {self.injection_lr_scale}"
+            )
         for name in (
             "weight_decay",
             "grad_clip",

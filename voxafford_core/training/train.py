@@ -57,9 +57,8 @@ PART_PROMPTS_FILE = "part_prompts.safetensors"  # stage 1's learned part prompts
 # The groups that carry a query to f_AFD. At the same learning rate as f_PB / f_AFD they learn
 # first to make every query's prompt alike (a prompt the decoder cannot read yet only adds
 # noise), within about 25 steps, after which the decoder has nothing left to read.
-# The query path trains at stage.query_lr_scale x lr. The feature injection (its own group)
-# is not on it: its f_zero starts at zero, and at 0.1 x lr it had barely moved after 600 steps
-# (weight norm 0.06), so the per-point conditioning of Eq. (5) never took part.
+# The query path trains at stage.query_lr_scale x lr; the feature injection (its own group) at
+# stage.injection_lr_scale x lr, by default the query path's too.
 QUERY_PATH = ("lora", "aff_tokens", "scene_projector", "token_projection", "propagation")
 PROMPT_FIT_SHAPES = 480  # shapes whose queries fit the prompt head (stage2.fit_prompt_head)
 RIDGES = (1e-3, 1e-2, 1e-1, 1.0, 10.0)  # candidate ridges of the prompt-head fit, relative
@@ -278,6 +277,7 @@ def _fit_prompt_head(cfg, model, accelerator, groups, draw, part_prompts, raw_ta
         part_prompts.norm_weight,
         part_prompts.norm_bias,
         ridge=ridge,
+        aggregation_share=cfg.stage2.prompt_mean_share,
     )
     model.train(was_training)
     accelerator.print(
@@ -425,10 +425,12 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
         for _, p in groups_now[name]:
             p.requires_grad_(False)
     params = [p for p in model.parameters() if p.requires_grad]
+    scales = dict.fromkeys(QUERY_PATH, sc.query_lr_scale)
+    scales["injection"] = sc.injection_lr_scale or sc.query_lr_scale
     lr_scales = {
-        id(p): sc.query_lr_scale
+        id(p): scales[group]
         for group, named in groups_now.items()
-        if group in QUERY_PATH
+        if group in scales
         for _, p in named
         if p.requires_grad
     }

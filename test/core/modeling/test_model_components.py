@@ -137,13 +137,15 @@ def test_affordance_prompt_attention_and_concat():
     # The stage-2 start: LayerNorm(mean T) while T_hat == T, and half of it read from T_hat.
     w, b = 1.0 + 0.1 * torch.randn(D), 0.1 * torch.randn(D)
     for prompt in (attn, cat):
-        prompt.reset_to_identity(w, b)
+        prompt.reset_to_identity(w, b, share=0.5)
         start = torch.nn.functional.layer_norm(t.mean(1, keepdim=True), (D,), w, b)
         assert torch.allclose(prompt(t, t), start, atol=1e-5)
         moved = torch.nn.functional.layer_norm(
             0.5 * t.mean(1, keepdim=True) + 0.5 * t_hat.mean(1, keepdim=True), (D,), w, b
         )
         assert torch.allclose(prompt(t, t_hat), moved, atol=1e-5)
+        prompt.reset_to_identity(w, b)  # share 0: the prompt tokens do not count at first
+        assert torch.allclose(prompt(t, t_hat), start, atol=1e-5)
     with pytest.raises(ValueError, match="share"):
         attn.reset_to_identity(w, b, share=1.0)
 

@@ -310,19 +310,22 @@ def test_fitted_prompt_head_makes_each_query_prompt_its_target():
     )
     features = model.prompt_head_features(pts, texts, index)
     assert features.shape == (len(texts), model.token_projection.mlp.layers[-1].in_features)
-    residual = model.fit_prompt_head(features, targets, norm_w, norm_b, ridge=1e-9)
-    assert residual < 1e-3  # six queries, more features than queries: an exact fit
-    with torch.no_grad():
-        out = model(pts, texts, labels_text=False, scene_index=index)
     expected = torch.nn.functional.layer_norm(targets, (dim,), norm_w, norm_b)
-    assert torch.allclose(out.aux["prompt"][:, 0], expected, atol=1e-3)
-    # The fusion's path to the prompt is open from the start: W_j and the gates get gradient
-    # (with a zero aggregation they would get none, and the fusion would never train).
-    out = model(pts, texts, labels_text=False, scene_index=index)
-    out.aux["prompt"].pow(3).sum().backward()
-    for w in model.fusion.W:
-        assert w.weight.grad is not None and float(w.weight.grad.abs().max()) > 1e-6
-    assert float(model.prompt.cross_attn.attn.q_proj.weight.grad.abs().max()) > 1e-6
+    for share in (0.0, 0.5):
+        residual = model.fit_prompt_head(
+            features, targets, norm_w, norm_b, ridge=1e-9, aggregation_share=share
+        )
+        assert residual < 1e-3  # six queries, more features than queries: an exact fit
+        with torch.no_grad():
+            out = model(pts, texts, labels_text=False, scene_index=index)
+        assert torch.allclose(out.aux["prompt"][:, 0], expected, atol=1e-3)
+        # With a share of the prompt in the aggregation, the fusion's W_j get gradient from
+        # the first step; with a zero aggregation they get none.
+        model.zero_grad()
+        out = model(pts, texts, labels_text=False, scene_index=index)
+        out.aux["prompt"].pow(3).sum().backward()
+        grads = [float(w.weight.grad.abs().max()) for w in model.fusion.W]
+        assert (min(grads) > 1e-6) if share else (max(grads) == 0.0)
     model.zero_grad()
     # A heavy ridge shrinks the fit towards the mean target: the residual grows.
     assert model.fit_prompt_head(features, targets, norm_w, norm_b, ridge=1e3) > 0.5

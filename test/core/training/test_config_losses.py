@@ -69,6 +69,10 @@ def test_invalid_values_name_the_field():
         TrainConfig(mixed_precision="fp8")
     with pytest.raises(ValueError, match=r"StageConfig\.lambda_dice"):
         StageConfig(lambda_dice=-1.0)
+    with pytest.raises(ValueError, match=r"StageConfig\.injection_lr_scale"):
+        StageConfig(injection_lr_scale=-1.0)
+    with pytest.raises(ValueError, match=r"StageConfig\.prompt_mean_share"):
+        StageConfig(prompt_mean_share=1.0)
     with pytest.raises(FileNotFoundError, match="configs/"):
         load_config("/nonexistent.yaml")
 
