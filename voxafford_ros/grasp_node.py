@@ -108,6 +108,9 @@ class GraspNode(Node):
             return GraspPlan(
                 False, f"no joint states on {self.config.arm.joint_states_topic}", "state"
             )
+        if any(f.name == "affordance" for f in cloud.fields):
+            scores = read_field(cloud, "affordance").astype(float)
+            return self.planner.plan_scored(points, mask, scores, self.arm.joint_positions())
         return self.planner.plan(points, mask, self.arm.joint_positions())
 
     def _on_pick(self, request, response):
@@ -159,6 +162,8 @@ class GraspNode(Node):
         outcome = execute_pick(self.arm, plan, self.config.pick, replan_lift=self.planner.plan_lift)
         timings["execute"] = (time.perf_counter() - t2) * 1e3
         response.success, response.message = outcome.success, f"{outcome.stage}: {outcome.message}"
+        if plan.region:
+            response.message += f" (grasp {plan.region})"
         if outcome.success and self.config.ground_truth_topic:
             time.sleep(0.3)  # the newest ground truth
             truth = self._truth or {}

@@ -34,6 +34,12 @@ def run_node(factory: Callable[[], Node], name: str, *, threads: int = 1, args=N
                 executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # A signal shuts the context down asynchronously; an executor that was just building
+        # its wait set then raises RCLError ("the given context is not valid"). That is the
+        # shutdown asked for, not a failure; anything else still is.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             close = getattr(node, "close", None)

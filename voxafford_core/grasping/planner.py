@@ -62,6 +62,11 @@ class GraspPlannerConfig:
     max_path_deviation: float = param(
         0.012, description="Largest TCP deviation from the straight approach/lift line (m)"
     )
+    fallback_thresholds: tuple[float, ...] = param(
+        (0.3,),
+        description="When the mask admits no grasp, plan again on the points whose affordance "
+        "score reaches each of these (highest first; plan_scored only); () turns it off",
+    )
 
     def __post_init__(self) -> None:
         check_range(
@@ -73,6 +78,8 @@ class GraspPlannerConfig:
         check_positive("GraspPlannerConfig", "max_joint_jump_rad", self.max_joint_jump_rad)
         check_positive("GraspPlannerConfig", "max_path_deviation", self.max_path_deviation)
         check_range("GraspPlannerConfig", "path_subdivisions", self.path_subdivisions, 1, 50)
+        for t in self.fallback_thresholds:
+            check_range("GraspPlannerConfig", "fallback_thresholds", t, 1e-3, 1.0)
         if self.pregrasp_distance > self.candidates.approach_distance + 1e-9:
             raise ValueError(
                 "GraspPlannerConfig.pregrasp_distance must not exceed candidates.approach_distance "
@@ -87,7 +94,8 @@ class GraspPlan:
     On success: ``grasp_pose (4, 4)`` TCP pose in the base frame, ``width`` the expected
     object width between the fingers (m), ``approach`` (current → pre-grasp → grasp) and
     ``lift`` (grasp → lift) trajectories, both checked; ``q_pregrasp``, ``q_grasp``, ``q_lift``
-    ``(7,)``. ``timings`` in seconds per stage.
+    ``(7,)``. ``timings`` in seconds per stage. ``region`` is empty for a plan on the mask and
+    says which wider region it is on otherwise (:meth:`GraspPlanner.plan_scored`).
     """
 
     success: bool
@@ -103,6 +111,7 @@ class GraspPlan:
     candidate: GraspCandidate | None = None
     num_candidates: int = 0
     timings: dict[str, float] = field(default_factory=dict)
+    region: str = ""
 
 
 class GraspPlanner:
@@ -184,6 +193,41 @@ class GraspPlanner:
             num_candidates=len(cands),
             timings=timings,
         )
+
+    def plan_scored(
+        self, points: np.ndarray, mask: np.ndarray, scores: np.ndarray, current_q: np.ndarray
+    ) -> GraspPlan:
+        """:meth:`plan` on ``mask``; when that finds no grasp candidate, again on the wider
+        regions ``mask | (scores >= t)`` for each ``t`` of ``fallback_thresholds`` that adds
+        points, highest first. A depth camera's view of a fruit often gets a confident mask on
+        one side only, too narrow for two opposed fingers; the less confident points around
+        it complete the region. The message says which region the grasp is on."""
+        plan = self.plan(points, mask, current_q)
+        mask = np.asarray(mask, dtype=bool).reshape(-1)
+        scores = np.asarray(scores, dtype=float).reshape(-1)
+        if plan.success or plan.stage != "candidates" or not self.config.fallback_thresholds:
+            return plan
+        if scores.shape != mask.shape:
+            raise ValueError(f"scores has {scores.shape[0]} entries for {mask.shape[0]} points")
+        tried = []
+        region = mask
+        for t in sorted(self.config.fallback_thresholds, reverse=True):
+            wider = region | (np.nan_to_num(scores, nan=0.0) >= t)
+            if wider.sum() == region.sum():
+                continue
+            region = wider
+            tried.append(f"{int(region.sum())} points at score >= {t:g}")
+            retry = self.plan(points, region, current_q)
+            if retry.success or retry.stage != "candidates":
+                retry.region = (
+                    f"on the {int(region.sum())} points scoring >= {t:g}: the "
+                    f"{int(mask.sum())} masked points had no grasp"
+                )
+                retry.message += f" ({retry.region})"
+                return retry
+        if tried:
+            plan.message += f"; none either on the wider region ({', '.join(tried)})"
+        return plan
 
     def plan_lift(self, current_q: np.ndarray) -> JointTrajectoryData | str:
         """A checked lift straight up by ``lift_height`` from ``current_q (7,)``, or the reason

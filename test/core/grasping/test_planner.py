@@ -84,3 +84,26 @@ def test_bad_inputs_raise_clear_errors(planner):
         planner.plan(np.zeros((5, 3)), np.ones(5, bool), np.zeros(6))
     with pytest.raises(ValueError, match="pregrasp_distance"):
         GraspPlannerConfig(pregrasp_distance=0.5)
+
+
+def test_no_grasp_on_the_mask_falls_back_to_less_confident_points(planner):
+    pts = _bar()
+    mask = np.zeros(len(pts), bool)
+    mask[:3] = True  # too few points for the fingers: no candidate on the mask alone
+    assert planner.plan(pts, mask, READY).stage == "candidates"
+    scores = np.where(mask, 0.9, 0.35)
+    plan = planner.plan_scored(pts, mask, scores, READY)
+    assert plan.success, plan.message
+    assert f"on the {len(pts)} points scoring >= 0.3" in plan.message
+    assert "3 masked points had no grasp" in plan.message and plan.region in plan.message
+    assert planner.plan(pts, np.ones(len(pts), bool), READY).region == ""
+    # Nothing reaches the fallback threshold: the mask's own failure, unchanged.
+    low = planner.plan_scored(pts, mask, np.where(mask, 0.9, 0.1), READY)
+    assert not low.success and low.stage == "candidates" and "wider region" not in low.message
+    # Switched off: no second try.
+    strict = GraspPlanner(GraspPlannerConfig(fallback_thresholds=()))
+    assert not strict.plan_scored(pts, mask, scores, READY).success
+    with pytest.raises(ValueError, match="fallback_thresholds"):
+        GraspPlannerConfig(fallback_thresholds=(0.0,))
+    with pytest.raises(ValueError, match="scores"):
+        planner.plan_scored(pts, mask, scores[:5], READY)
