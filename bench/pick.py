@@ -14,7 +14,9 @@ fruit" ask for the object, so any lift counts. The paper's real robot: 33 of 50.
 
 Prints a success table and, as its last line, JSON
 ``{"successes": S, "trials": T, "per_object": {...}}``; ``lifted_off_region`` counts the lifts
-whose fingers were off the true region (not successes where the query names the part).
+whose fingers were off the true region (not successes where the query names the part), and
+``closed_off_region`` the executed grasps that lifted nothing with the fingers off it (a mask on
+the wrong part: a pan taken by its rim wall slips out, and is reported as a slip).
 """
 
 from __future__ import annotations
@@ -96,17 +98,24 @@ def main(argv: list[str] | None = None) -> int:
                     region_mask,
                 )
                 ok = lifted and (on_region or obj not in PART_QUERIES)
+                executed = any(t.stage == "execute" for t in reply.timings)
                 message = reply.message
                 if lifted and not on_region and obj in PART_QUERIES:
                     message = (
                         f"lifted, but not by the queried region: {frac_a:.0%} and {frac_b:.0%} "
                         f"of the points at the two contacts are on it ({reply.message})"
                     )
+                elif executed and not lifted and not on_region and obj in PART_QUERIES:
+                    message = (
+                        f"grasped off the queried region ({frac_a:.0%} and {frac_b:.0%} of the "
+                        f"points at the two contacts are on it): {reply.message}"
+                    )
                 results[obj].append(
                     {
                         "seed": seed,
                         "success": ok,
                         "lifted": lifted,
+                        "executed": executed,
                         "on_region": on_region,
                         "message": message,
                         "seconds": round(time.monotonic() - t0, 1),
@@ -122,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
 
     print(
         f"\n{'object':8s} {'ours':>8s} {'paper (real robot)':>20s} {'median s':>10s} "
-        f"{'lifted off region':>18s}"
+        f"{'lifted off region':>18s} {'closed off region':>18s}"
     )
     per_object = {}
     for obj, rows in results.items():
@@ -131,11 +140,15 @@ def main(argv: list[str] | None = None) -> int:
             "successes": s,
             "trials": len(rows),
             "lifted_off_region": sum(r["lifted"] and not r["on_region"] for r in rows),
+            "closed_off_region": sum(
+                r["executed"] and not r["lifted"] and not r["on_region"] for r in rows
+            ),
         }
         median = statistics.median(r["seconds"] for r in rows) if rows else 0.0
         print(
             f"{obj:8s} {s:>4d}/{len(rows):<3d} {PAPER[obj]:>16d}/10 {median:10.1f} "
-            f"{per_object[obj]['lifted_off_region']:>18d}"
+            f"{per_object[obj]['lifted_off_region']:>18d} "
+            f"{per_object[obj]['closed_off_region']:>18d}"
         )
     total = sum(v["successes"] for v in per_object.values())
     trials = sum(v["trials"] for v in per_object.values())
