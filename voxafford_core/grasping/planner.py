@@ -202,13 +202,13 @@ class GraspPlanner:
         points, highest first. A depth camera's view of a fruit often gets a confident mask on
         one side only, too narrow for two opposed fingers; the less confident points around
         it complete the region. The message says which region the grasp is on."""
-        plan = self.plan(points, mask, current_q)
         mask = np.asarray(mask, dtype=bool).reshape(-1)
         scores = np.asarray(scores, dtype=float).reshape(-1)
-        if plan.success or plan.stage != "candidates" or not self.config.fallback_thresholds:
-            return plan
         if scores.shape != mask.shape:
             raise ValueError(f"scores has {scores.shape[0]} entries for {mask.shape[0]} points")
+        plan = self.plan(points, mask, current_q)
+        if plan.success or plan.stage != "candidates" or not self.config.fallback_thresholds:
+            return plan
         tried = []
         region = mask
         for t in sorted(self.config.fallback_thresholds, reverse=True):
