@@ -12,6 +12,10 @@ from pathlib import Path
 from typing import Any
 
 from voxafford_core.config import check_choice, check_positive, check_range, from_dict, param
+from voxafford_core.modeling.config import FusionConfig
+
+# How a training cloud is cut to the model's point count (StageConfig.sampling).
+SAMPLINGS = ("random", "fps")
 
 STAGES = (0, 1, 2)
 
@@ -135,7 +139,7 @@ class StageConfig:
         check_positive(owner, "pos_weight", self.pos_weight)
         check_positive(owner, "query_lr_scale", self.query_lr_scale)
         check_choice(owner, "prompt", self.prompt, ("llm", "part_embedding"))
-        check_choice(owner, "sampling", self.sampling, ("random", "fps"))
+        check_choice(owner, "sampling", self.sampling, SAMPLINGS)
         check_range(owner, "prompt_mean_share", self.prompt_mean_share, 0.0, 0.99)
         if self.injection_lr_scale < 0:
             raise ValueError(
@@ -181,7 +185,7 @@ class TrainConfig:
         factory=tuple,
     )
     gate_bias_init: float = param(
-        -3.0,
+        FusionConfig.gate_bias_init,
         description="initial b_j of the fusion's compatibility gates (-3: alpha_j = 0.05; 0: "
         "0.5). W_j starts at zero either way, so T_hat = T at the start; at -3 the gate also "
         "holds the fusion's output and its gradient to a twentieth",

@@ -25,6 +25,7 @@ from voxafford_core.data.instructions import object_phrase
 from voxafford_core.data.readers import read_affordancenet, read_partnet
 from voxafford_core.data.shapes import CATEGORIES
 from voxafford_core.point_ops import farthest_point_sample
+from voxafford_core.training.config import SAMPLINGS
 
 PART_TEMPLATES: tuple[str, ...] = (
     "segment the {part} of the {object}.",
@@ -148,9 +149,6 @@ def batch_indices(
         sel = epochs == e
         out[sel] = perm[offsets[sel]]
     return out
-
-
-SAMPLINGS = ("random", "fps")
 
 
 def subsample(
