@@ -93,7 +93,7 @@ def main() -> None:
     batch8 = timed(lambda: pred.query(QUERIES), max(3, args.repeats // 3))
 
     lm = pred.model.language_model
-    kv = pred._scene.prefix_cache
+    kv = pred._scenes[0][0].prefix_cache
     answer_ids = lm.encode(default_answer(lm.num_aff_tokens, lm.config.answer_template))
 
     def force(input_ids: torch.Tensor, scores: torch.Tensor) -> torch.Tensor:

@@ -78,6 +78,11 @@ class DetectorConfig:
     )
     device: str = param("cpu", description="Torch device of the model, e.g. cpu or cuda:0")
     dtype: str = param("float32", description="Model dtype: float32, bfloat16 or float16")
+    samplings: int = param(
+        1,
+        description="Average the scores of this many farthest-point samplings of the object "
+        "(steadier masks, this many times the model time; AffordancePredictor.samplings)",
+    )
     max_query_length: int = param(300, description="Longest accepted query, characters")
     candidate_top_fraction: float = param(
         0.1,
@@ -90,6 +95,8 @@ class DetectorConfig:
 
     def __post_init__(self) -> None:
         check_choice("DetectorConfig", "dtype", self.dtype, DTYPES)
+        if self.samplings < 1:
+            raise ValueError(f"DetectorConfig.samplings must be >= 1, got {self.samplings}")
         if self.max_query_length < 1:
             raise ValueError(
                 f"DetectorConfig.max_query_length must be >= 1, got {self.max_query_length}"
@@ -141,9 +148,13 @@ def load_predictor(config: DetectorConfig):
 
     dtype = getattr(torch, config.dtype)
     if config.preset:
-        return AffordancePredictor.from_preset(config.preset, device=config.device, dtype=dtype)
+        predictor = AffordancePredictor.from_preset(
+            config.preset, device=config.device, dtype=dtype
+        )
+        predictor.samplings = config.samplings
+        return predictor
     return AffordancePredictor.from_checkpoint(
-        config.checkpoint or None, device=config.device, dtype=dtype
+        config.checkpoint or None, device=config.device, dtype=dtype, samplings=config.samplings
     )
 
 

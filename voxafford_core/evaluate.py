@@ -243,6 +243,13 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the instruction templates")
     parser.add_argument(
+        "--samplings",
+        type=int,
+        default=1,
+        help="average the scores of this many farthest-point samplings of each cloud "
+        "(AffordancePredictor's samplings; K times the time)",
+    )
+    parser.add_argument(
         "--threads", type=int, default=0, help="torch CPU threads (0: torch's default)"
     )
     return parser.parse_args(argv)
@@ -257,7 +264,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, dict[str, float]]:
     args = _parse(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    predictor = AffordancePredictor.from_checkpoint(args.checkpoint)
+    if args.samplings < 1:
+        raise SystemExit(f"--samplings must be at least 1, got {args.samplings}")
+    predictor = AffordancePredictor.from_checkpoint(args.checkpoint, samplings=args.samplings)
     clouds = load_clouds(args.data, args.view, max_clouds=args.max_clouds)
     metrics, records = evaluate(
         predictor, clouds, split=args.split, queries=load_queries(args.queries), seed=args.seed

@@ -4,6 +4,12 @@
 count, normalisation, voxelisation, voxel features, point features, point tokens and the LLM's
 key/value cache over the prompt prefix. ``query`` then runs the LLM over the query's own few
 tokens, the fusion, propagation and decoder, and maps the scores back to the original points.
+
+With ``samplings=K > 1`` the scene is encoded K times, farthest-point sampling starting at K
+points spread over the input, and ``query`` averages the K score maps. The language side of a
+model trained on this CPU budget turns on small changes of its point tokens (docs/results.md,
+"What is left"), so one sampling can put a pan's grasp mask on its rim and another on its
+handle; the average is steadier, at K times the cost of a query.
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ from voxafford_core.point_ops import farthest_point_sample, nearest_neighbor_map
 
 
 class AffordancePredictor:
-    """``AffordancePredictor(model, device='cpu', dtype=torch.float32)``."""
+    """``AffordancePredictor(model, device='cpu', dtype=torch.float32, samplings=1)``."""
 
     def __init__(
         self,
@@ -29,12 +35,14 @@ class AffordancePredictor:
         *,
         device: str | torch.device = "cpu",
         dtype: torch.dtype = torch.float32,
+        samplings: int = 1,
     ) -> None:
         self.device = torch.device(device)
         self.dtype = dtype
+        self.samplings = samplings
         self.model = model.to(device=self.device, dtype=dtype).eval()
-        self._scene: SceneEncoding | None = None
-        self._back_index: torch.Tensor | None = None
+        # One (encoding, back index) per sampling of the current scene.
+        self._scenes: list[tuple[SceneEncoding, torch.Tensor]] = []
         self._num_input = 0
 
     # ----------------------------------------------------------------------------- constructors
@@ -45,6 +53,7 @@ class AffordancePredictor:
         *,
         device: str | torch.device = "cpu",
         dtype: torch.dtype = torch.float32,
+        samplings: int = 1,
     ) -> AffordancePredictor:
         """Load a checkpoint directory; ``None``: ``voxafford_core/checkpoints/small``."""
         from voxafford_core.checkpoint import load_checkpoint
@@ -55,7 +64,7 @@ class AffordancePredictor:
                 f"no VoxAfford checkpoint at {path} (expected config.json and model.safetensors); "
                 "train one or pass the path of an existing checkpoint directory"
             )
-        return cls(load_checkpoint(path), device=device, dtype=dtype)
+        return cls(load_checkpoint(path), device=device, dtype=dtype, samplings=samplings)
 
     @classmethod
     def from_preset(
@@ -72,10 +81,22 @@ class AffordancePredictor:
 
         return cls(build_voxafford(preset, seed=seed, **overrides), device=device, dtype=dtype)
 
+    @property
+    def samplings(self) -> int:
+        """FPS samplings per scene whose scores ``query`` averages; a change applies from the
+        next ``set_scene``."""
+        return self._samplings
+
+    @samplings.setter
+    def samplings(self, value: int) -> None:
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"samplings must be an integer >= 1, got {value!r}")
+        self._samplings = value
+
     # ----------------------------------------------------------------------------- scene
     @property
     def has_scene(self) -> bool:
-        return self._scene is not None
+        return bool(self._scenes)
 
     def set_scene(self, points: np.ndarray) -> None:
         """Encode the object ``points (N, 3)`` (any N >= 1, in any frame and unit)."""
@@ -89,17 +110,23 @@ class AffordancePredictor:
             raise ValueError(
                 f"points has {bad} rows with NaN or infinite coordinates; drop them first"
             )
+        scenes = []
         with torch.inference_mode():
             full = torch.as_tensor(pts, dtype=torch.float32, device=self.device)
-            sampled = self._resample(full)
-            self._scene = self.model.encode_scene(
-                sampled.unsqueeze(0).to(self.dtype), cache_prefix=True
-            )
-            # Map every input point to its nearest sampled point; scores are copied from there.
-            self._back_index = nearest_neighbor_map(full, sampled)
-            self._num_input = pts.shape[0]
+            # A cloud of at most num_points points has one sampling only: itself (padded).
+            count = self.samplings if full.shape[0] > self.model.config.num_points else 1
+            for k in range(count):
+                sampled = self._resample(full, k, count)
+                scene = self.model.encode_scene(
+                    sampled.unsqueeze(0).to(self.dtype), cache_prefix=True
+                )
+                # Map every input point to its nearest sampled point; scores come from there.
+                scenes.append((scene, nearest_neighbor_map(full, sampled)))
+        self._scenes = scenes
+        self._num_input = pts.shape[0]
 
-    def _resample(self, pts: torch.Tensor) -> torch.Tensor:
+    def _resample(self, pts: torch.Tensor, k: int = 0, count: int = 1) -> torch.Tensor:
+        """Sampling ``k`` of ``count``: FPS from the point ``k / count`` of the way through."""
         n, target = pts.shape[0], self.model.config.num_points
         if n == target:
             return pts
@@ -108,15 +135,15 @@ class AffordancePredictor:
                 # FPS costs O(n * target); a seeded random pre-subsample keeps dense clouds fast.
                 gen = torch.Generator().manual_seed(0)
                 pts = pts[torch.randperm(n, generator=gen)[: 4 * target].to(pts.device)]
-            return pts[farthest_point_sample(pts.unsqueeze(0), target)[0]]
+            start = (k * pts.shape[0]) // count
+            return pts[farthest_point_sample(pts.unsqueeze(0), target, start=start)[0]]
         # Fewer points than the model needs: keep all and pad by sampling with replacement.
         gen = torch.Generator().manual_seed(0)
         extra = torch.randint(0, n, (target - n,), generator=gen).to(pts.device)
         return torch.cat([pts, pts[extra]], dim=0)
 
     def reset_scene(self) -> None:
-        self._scene = None
-        self._back_index = None
+        self._scenes = []
 
     # ----------------------------------------------------------------------------- query
     def query(self, text: str | Sequence[str]) -> np.ndarray:
@@ -125,7 +152,7 @@ class AffordancePredictor:
         Each text is put in the training instructions' form first (:func:`as_instruction`:
         capitalised, ending in a full stop), so ``"grasp the mug by its handle"`` and
         ``"Grasp the mug by its handle."`` get the same mask."""
-        if self._scene is None:
+        if not self._scenes:
             raise ValueError("no scene set; call set_scene(points) before query()")
         single = isinstance(text, str)
         texts = [text] if single else list(text)
@@ -134,8 +161,12 @@ class AffordancePredictor:
         for t in texts:
             if not isinstance(t, str) or not t.strip():
                 raise ValueError(f"query text must be a non-empty string, got {t!r}")
+        instructions = [as_instruction(t) for t in texts]
+        total = None
         with torch.inference_mode():
-            logits = self.model.decode(self._scene, [as_instruction(t) for t in texts]).logits
-            scores = torch.sigmoid(logits.float())[:, self._back_index]
-        out = scores.cpu().numpy().astype(np.float32)
+            for scene, back_index in self._scenes:
+                logits = self.model.decode(scene, instructions).logits
+                scores = torch.sigmoid(logits.float())[:, back_index]
+                total = scores if total is None else total + scores
+        out = (total / len(self._scenes)).cpu().numpy().astype(np.float32)
         return out[0] if single else out

@@ -167,6 +167,8 @@ class AffordanceNode(Node):
                 self.detector_config.dtype,
             )
             predictor = None if model_changed else self.detector.predictor
+            if predictor is not None:
+                predictor.samplings = config.samplings  # read at the next set_scene
             self.detector = AffordanceDetector(
                 config, predictor, self.detector.pipeline.calibration
             )

@@ -185,6 +185,8 @@ def test_cli_writes_json_and_renders(heldout, tmp_path, capsys):
             str(out),
             "--num-renders",
             "2",
+            "--samplings",
+            "2",
         ]
     )
     saved = json.loads(out.read_text())
@@ -196,6 +198,11 @@ def test_cli_writes_json_and_renders(heldout, tmp_path, capsys):
     assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     printed = capsys.readouterr().out
     assert "mIoU^i" in printed and json.loads(printed.strip().splitlines()[-1]) == saved
+
+
+def test_cli_rejects_zero_samplings(heldout):
+    with pytest.raises(SystemExit, match="samplings"):
+        main(["--data", str(heldout), "--split", "open", "--view", "full", "--samplings", "0"])
 
 
 def test_missing_data_says_how_to_make_it(tmp_path):

@@ -48,9 +48,10 @@ def test_queries_are_read_in_the_training_form(predictor):
     plain = predictor.query("grasp the mug  by its handle")
     np.testing.assert_array_equal(plain, predictor.query("Grasp the mug by its handle."))
     # ... and the form is the model's input: the raw text gives other scores.
+    ((scene, back_index),) = predictor._scenes
     with torch.inference_mode():
-        raw = predictor.model.decode(predictor._scene, ["grasp the mug  by its handle"]).logits
-    assert not np.allclose(torch.sigmoid(raw)[0, predictor._back_index].numpy(), plain)
+        raw = predictor.model.decode(scene, ["grasp the mug  by its handle"]).logits
+    assert not np.allclose(torch.sigmoid(raw)[0, back_index].numpy(), plain)
 
 
 @pytest.mark.parametrize("n", [1, 5, 256, 1000])
@@ -112,3 +113,32 @@ def test_dense_clouds_are_subsampled_and_mapped_back(predictor):
     assert s.shape == (5000,)
     # Every score is the score of some sampled point (nearest-neighbour copy).
     assert len(np.unique(s)) <= predictor.model.config.num_points
+
+
+def test_samplings_average_the_score_maps_of_spread_fps_starts(predictor):
+    n = 900
+    assert n > predictor.model.config.num_points
+    pts = _cloud(n, seed=6)
+    ensemble = AffordancePredictor(predictor.model, samplings=3)
+    ensemble.set_scene(pts)
+    assert len(ensemble._scenes) == 3
+    texts = ["grasp", "lift"]
+    got = ensemble.query(texts)
+    # Sampling k starts FPS at point k*n/3: the same as a one-sampling predictor on the cloud
+    # rolled to put that point first, with its scores rolled back.
+    singles = []
+    for k in range(3):
+        shift = (k * n) // 3
+        predictor.set_scene(np.roll(pts, -shift, axis=0))
+        singles.append(np.roll(predictor.query(texts), shift, axis=-1))
+    np.testing.assert_allclose(got, np.mean(singles, axis=0), atol=1e-5)
+    assert not np.allclose(singles[0], singles[1], atol=1e-3)  # the starts do differ
+    # A cloud no larger than the model's point count has one sampling only.
+    ensemble.set_scene(_cloud(100))
+    assert len(ensemble._scenes) == 1
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True])
+def test_samplings_must_be_a_positive_integer(predictor, bad):
+    with pytest.raises(ValueError, match="samplings"):
+        AffordancePredictor(predictor.model, samplings=bad)

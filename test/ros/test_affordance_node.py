@@ -235,6 +235,21 @@ def test_invalid_parameter_change_is_rejected(rig) -> None:
     assert rig.node.detector.pipeline.config.voxel_size == 0.006
 
 
+def test_samplings_change_keeps_the_loaded_model(rig) -> None:
+    model = rig.node.detector.predictor.model
+    bad = rig.node.set_parameters([Parameter("samplings", value=0)])[0]
+    assert not bad.successful and "samplings" in bad.reason
+    try:
+        assert rig.node.set_parameters([Parameter("samplings", value=2)])[0].successful
+        assert rig.node.detector.predictor.samplings == 2
+        assert rig.node.detector.predictor.model is model
+        rig.wait_for_clouds()
+        reply = rig.call("grasp the mug by its handle")
+        assert reply.success, reply.message
+    finally:
+        rig.node.set_parameters([Parameter("samplings", value=1)])
+
+
 @pytest.fixture(scope="module")
 def fuzz_node(scene, predictor):
     import rclpy
