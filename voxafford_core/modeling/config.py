@@ -247,12 +247,17 @@ class DecoderConfig:
             )
 
 
+LLM_INPUTS = ("point", "voxel", "both", "none")
+
+
 @dataclass
 class AblationConfig:
     """The switches of the paper's Tables 4-7; the defaults are the full VoxAfford."""
 
     llm_input: str = param(
-        "point", description="LLM scene input: 'point', 'voxel' or 'both' (Table 4)"
+        "point",
+        description="LLM scene input: 'point', 'voxel' or 'both' (Table 4), or 'none': the LLM "
+        "reads the instruction only, and geometry reaches the tokens through the fusion alone",
     )
     use_fusion: bool = param(True, description="voxel-token fusion on; off: t_hat = t (Table 5)")
     use_injection: bool = param(True, description="feature injection on; off: F_hat = F (Table 5)")
@@ -275,7 +280,7 @@ class AblationConfig:
 
     def __post_init__(self) -> None:
         owner = "AblationConfig"
-        check_choice(owner, "llm_input", self.llm_input, ("point", "voxel", "both"))
+        check_choice(owner, "llm_input", self.llm_input, LLM_INPUTS)
         check_choice(owner, "aggregation", self.aggregation, ("attention", "concat"))
         check_choice(owner, "gate", self.gate, ("compatibility", "direct_add"))
         check_choice(owner, "prompt_tokens", self.prompt_tokens, ("enhanced", "original"))

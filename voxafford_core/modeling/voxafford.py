@@ -111,11 +111,13 @@ class SceneEncoding:
 
 
 class SceneProjector(nn.Module):
-    """Projects scene tokens into the LLM embedding space: point tokens and/or voxel tokens."""
+    """Projects scene tokens into the LLM embedding space: point tokens and/or voxel tokens
+    (``llm_input='none'``: no scene tokens, an empty ``(B, 0, hidden)``)."""
 
     def __init__(self, *, llm_input: str, point_dim: int, voxel_dim: int, hidden: int) -> None:
         super().__init__()
         self.llm_input = llm_input
+        self.hidden = hidden
         if llm_input in ("point", "both"):
             self.point = nn.Sequential(
                 nn.Linear(point_dim, hidden), nn.GELU(), nn.Linear(hidden, hidden)
@@ -133,6 +135,8 @@ class SceneProjector(nn.Module):
             parts.append(self.point(point_tokens))
         if self.llm_input in ("voxel", "both"):
             parts.append(self.voxel(voxel_tokens))
+        if not parts:
+            return point_tokens.new_zeros(point_tokens.shape[0], 0, self.hidden)
         return torch.cat(parts, dim=1)
 
 

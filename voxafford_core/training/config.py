@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from voxafford_core.config import check_choice, check_positive, check_range, from_dict, param
-from voxafford_core.modeling.config import FusionConfig
+from voxafford_core.modeling.config import LLM_INPUTS, FusionConfig
 
 # How a training cloud is cut to the model's point count (StageConfig.sampling).
 SAMPLINGS = ("random", "fps")
@@ -175,6 +175,11 @@ class TrainConfig:
     use_fusion: bool = param(
         True, description="voxel-token fusion on (off: the paper's key ablation)"
     )
+    llm_input: str = param(
+        "point",
+        description="what the LLM reads besides the instruction (AblationConfig.llm_input): "
+        "'point' tokens (the paper), 'voxel', 'both' or 'none'",
+    )
     llm_max_layers: int = param(
         0, description="keep only the first N LLM layers (0: all); a speed knob of the model config"
     )
@@ -218,6 +223,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         owner = "TrainConfig"
         check_choice(owner, "mixed_precision", self.mixed_precision, ("no", "bf16"))
+        check_choice(owner, "llm_input", self.llm_input, LLM_INPUTS)
         check_range(owner, "gate_bias_init", self.gate_bias_init, -20.0, 20.0)
         if self.llm_max_layers < 0:
             raise ValueError(f"{owner}.llm_max_layers must be >= 0, got {self.llm_max_layers}")
@@ -238,7 +244,7 @@ class TrainConfig:
         """The overrides of :func:`voxafford_core.build.preset_config` this run asks for."""
         out: dict[str, Any] = {
             "seed": self.model_seed,
-            "ablation": {"use_fusion": self.use_fusion},
+            "ablation": {"use_fusion": self.use_fusion, "llm_input": self.llm_input},
             "fusion": {"gate_bias_init": self.gate_bias_init},
         }
         if self.llm_max_layers:

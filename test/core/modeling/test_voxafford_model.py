@@ -216,7 +216,9 @@ def test_scale_ablations_pair_tokens_with_scales(scales, level):
     assert out.aux["tokens"].shape == (1, k, 32) and out.logits.shape == (1, 256)
 
 
-@pytest.mark.parametrize(("llm_input", "extra"), [("point", 17), ("voxel", 16), ("both", 33)])
+@pytest.mark.parametrize(
+    ("llm_input", "extra"), [("point", 17), ("voxel", 16), ("both", 33), ("none", 0)]
+)
 def test_llm_input_ablation_changes_the_prompt(llm_input, extra):
     model = tiny(ablation={"llm_input": llm_input})
     scene = model.encode_scene(cloud(1))
@@ -333,3 +335,18 @@ def test_fitted_prompt_head_makes_each_query_prompt_its_target():
         model.fit_prompt_head(features, targets[:, :3], norm_w, norm_b)
     with pytest.raises(ValueError, match="finite"):
         model.fit_prompt_head(features, torch.full_like(targets, float("nan")), norm_w, norm_b)
+
+
+def test_without_scene_input_only_the_fusion_makes_tokens_depend_on_the_scene():
+    # llm_input='none': the LLM reads the instruction alone, so T is the same for any cloud and
+    # the enhanced tokens differ between clouds only through the fusion.
+    torch.manual_seed(0)
+    model = tiny(ablation={"llm_input": "none"}).eval()
+    perturb_zero_inits(model)
+    a, b = model(cloud(1, seed=1), ["grasp"]).aux, model(cloud(1, seed=2), ["grasp"]).aux
+    torch.testing.assert_close(a["tokens"], b["tokens"])
+    assert not torch.allclose(a["enhanced_tokens"], b["enhanced_tokens"])
+    assert not torch.allclose(
+        tiny().eval()(cloud(1, seed=1), ["grasp"]).aux["tokens"],
+        tiny().eval()(cloud(1, seed=2), ["grasp"]).aux["tokens"],
+    )

@@ -25,7 +25,8 @@ def test_shipped_configs_load_and_validate():
     assert dataclasses.replace(ablation.stage2, prompt_teacher="") == full.stage2
     assert Path(ablation.stage2.prompt_teacher).parent == Path(full.output_dir) / "stage1"
     assert Path(ablation.init_from) == Path(full.output_dir) / "stage1" / "model"
-    assert full.model_overrides()["ablation"] == {"use_fusion": True}
+    assert full.model_overrides()["ablation"] == {"use_fusion": True, "llm_input": "point"}
+    assert ablation.model_overrides()["ablation"] == {"use_fusion": False, "llm_input": "point"}
     assert ablation.model_overrides()["language_model"] == {"max_layers": full.llm_max_layers}
     assert ablation.model_overrides()["point_backbone"] == full.model_overrides()["point_backbone"]
 
@@ -56,6 +57,10 @@ def test_overrides_reach_nested_fields_and_parse_types(tmp_path):
     assert float(build_voxafford("tiny", **cfg.model_overrides()).fusion.gates[0].w.bias) == -3.0
     with pytest.raises(ValueError, match="sampling"):
         load_config(cfg_file, ["stage2.sampling=grid"])
+    blind = build_voxafford("tiny", **load_config(cfg_file, ["llm_input=none"]).model_overrides())
+    assert blind.config.ablation.llm_input == "none" and not list(
+        blind.scene_projector.parameters()
+    )
     with pytest.raises(ValueError, match="key=value"):
         apply_overrides({}, ["stage2.steps"])
     with pytest.raises(ValueError, match="no fields"):
@@ -67,6 +72,8 @@ def test_invalid_values_name_the_field():
         StageConfig(batch_size=0)
     with pytest.raises(ValueError, match=r"TrainConfig\.mixed_precision"):
         TrainConfig(mixed_precision="fp8")
+    with pytest.raises(ValueError, match=r"TrainConfig\.llm_input"):
+        TrainConfig(llm_input="image")
     with pytest.raises(ValueError, match=r"StageConfig\.lambda_dice"):
         StageConfig(lambda_dice=-1.0)
     with pytest.raises(ValueError, match=r"StageConfig\.injection_lr_scale"):
