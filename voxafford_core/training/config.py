@@ -261,6 +261,9 @@ def _parse_value(text: str) -> Any:
     try:
         return json.loads(text)
     except json.JSONDecodeError:
+        if text.startswith("[") and text.endswith("]"):
+            # A list of bare words, as a shell passes [lora,aff_tokens]: the words, as strings.
+            return [_parse_value(w.strip()) for w in text[1:-1].split(",") if w.strip()]
         low = text.lower()
         if low in ("true", "false"):
             return low == "true"

@@ -412,17 +412,22 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
         accelerator.print(
             f"[stage{stage}] token projection calibrated: {len(instructions)} queries"
         )
+    from voxafford_core.modeling.voxafford import STAGE_GROUPS
+
+    # Checked before the (minutes-long) head fit. A group this model has no parameters in
+    # (the scene projector with llm_input='none') is known, and freezing it does nothing.
+    known = set(model.parameter_groups()) | set(STAGE_GROUPS[1]) | set(STAGE_GROUPS[2])
+    unknown = sorted(set(sc.frozen_groups) - known)
+    if unknown:
+        raise ValueError(
+            f"stage{stage}.frozen_groups has unknown groups {unknown}; known: {sorted(known)}"
+        )
     if stage == 2 and sc.fit_prompt_head:
         _fit_prompt_head(cfg, model, accelerator, groups, draw, part_prompts, raw_targets, teachers)
     model.freeze_for_stage(stage)
     groups_now = model.parameter_groups()
-    unknown = sorted(set(sc.frozen_groups) - set(groups_now))
-    if unknown:
-        raise ValueError(
-            f"stage{stage}.frozen_groups has unknown groups {unknown}; known: {sorted(groups_now)}"
-        )
     for name in sc.frozen_groups:
-        for _, p in groups_now[name]:
+        for _, p in groups_now.get(name, ()):
             p.requires_grad_(False)
     params = [p for p in model.parameters() if p.requires_grad]
     scales = dict.fromkeys(QUERY_PATH, sc.query_lr_scale)
@@ -555,7 +560,12 @@ def _load_checkpoint_weights(model, directory: Path) -> None:
     from safetensors.torch import load_file
 
     path = directory / "model.safetensors"
-    model.load_trainable_state_dict(load_file(str(path)), source=str(path))
+    state = load_file(str(path))
+    if not list(model.scene_projector.parameters()):
+        # A run with llm_input='none' may start from one with scene input (its stage 1, say):
+        # the scene projector it has no use for is left out.
+        state = {k: v for k, v in state.items() if not k.startswith("scene_projector.")}
+    model.load_trainable_state_dict(state, source=str(path))
 
 
 def run(cfg: TrainConfig, stages: Sequence[int] = STAGES, *, progress: bool = True) -> Path:

@@ -61,6 +61,8 @@ def test_overrides_reach_nested_fields_and_parse_types(tmp_path):
     assert blind.config.ablation.llm_input == "none" and not list(
         blind.scene_projector.parameters()
     )
+    listed = load_config(cfg_file, ["stage2.frozen_groups=[lora, aff_tokens]"])
+    assert listed.stage2.frozen_groups == ("lora", "aff_tokens")
     with pytest.raises(ValueError, match="key=value"):
         apply_overrides({}, ["stage2.steps"])
     with pytest.raises(ValueError, match="no fields"):

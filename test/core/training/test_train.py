@@ -315,6 +315,30 @@ def test_ablation_run_starts_from_another_runs_checkpoint(full_run, mini_data, t
     assert any(not torch.equal(s1[k], s2[k]) for k in s1 if k.startswith("decoder."))
 
 
+def test_a_run_without_scene_input_trains_and_loads(full_run, mini_data, tmp_path):
+    out, _ = full_run
+    run_dir = tmp_path / "blind"
+    (run_dir / "stage0").mkdir(parents=True)
+    shutil.copytree(out / "stage0" / "model", run_dir / "stage0" / "model")
+    # It starts from a run with scene input (its scene projector is left out), and its
+    # frozen_groups may name the scene projector, which this model has no parameters in.
+    cfg = _cfg(
+        mini_data,
+        run_dir,
+        "llm_input=none",
+        "stage1.steps=1",
+        "stage2.steps=1",
+        "stage2.frozen_groups=[scene_projector,lora]",
+    )
+    model = load_checkpoint(run(cfg, stages=[1, 2], progress=False))
+    assert model.config.ablation.llm_input == "none"
+    assert not any(k.startswith("scene_projector.") for k in _weights(run_dir / "model"))
+    pred = AffordancePredictor(model)
+    pred.set_scene(np.random.default_rng(0).normal(size=(300, 3)))
+    scores = pred.query("grasp the mug by its handle")
+    assert scores.shape == (300,) and np.isfinite(scores).all()
+
+
 def test_cli_two_process_ddp(mini_data, tmp_path):
     out = tmp_path / "ddp"
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
