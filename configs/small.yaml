@@ -4,6 +4,10 @@
 #   --out /tmp/vtrain/data_seed1 --seed 1 --shapes-per-class 20 --val-fraction 0 --views-per-shape 2
 preset: small
 use_fusion: true
+llm_input: none          # the LLM reads the instruction only: with its side frozen at this budget,
+                         # point tokens through an untrained projector only perturbed <AFF_j>
+                         # (a pan's mask flipped handle/rim with the sampling); geometry reaches
+                         # the tokens through the fusion (docs/results.md, session 7)
 llm_max_layers: 30       # all of them: open-set names land near their training synonyms only in
                          # the last layers (bench/open_vocab_probe.py); 8 halves a step, quarters a query
 num_points: 1024         # the predictor resamples any cloud to this many points (FPS)

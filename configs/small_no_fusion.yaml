@@ -4,6 +4,7 @@
 #   python -m voxafford_core.training.train --config configs/small_no_fusion.yaml --stage 2
 preset: small
 use_fusion: false
+llm_input: none          # as the full run
 llm_max_layers: 30
 num_points: 1024
 point_backbone_channels: [64, 96, 128]  # the architecture of the full run's stage 1

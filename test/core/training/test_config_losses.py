@@ -25,8 +25,8 @@ def test_shipped_configs_load_and_validate():
     assert dataclasses.replace(ablation.stage2, prompt_teacher="") == full.stage2
     assert Path(ablation.stage2.prompt_teacher).parent == Path(full.output_dir) / "stage1"
     assert Path(ablation.init_from) == Path(full.output_dir) / "stage1" / "model"
-    assert full.model_overrides()["ablation"] == {"use_fusion": True, "llm_input": "point"}
-    assert ablation.model_overrides()["ablation"] == {"use_fusion": False, "llm_input": "point"}
+    assert full.model_overrides()["ablation"] == {"use_fusion": True, "llm_input": "none"}
+    assert ablation.model_overrides()["ablation"] == {"use_fusion": False, "llm_input": "none"}
     assert ablation.model_overrides()["language_model"] == {"max_layers": full.llm_max_layers}
     assert ablation.model_overrides()["point_backbone"] == full.model_overrides()["point_backbone"]
 

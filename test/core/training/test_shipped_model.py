@@ -13,8 +13,8 @@ from voxafford_core.training.config import load_config
 
 CONFIG = Path(__file__).resolve().parents[3] / "configs" / "small.yaml"
 
-# Closed-vocabulary queries on four held-out shapes (17 queries: mean IoU 0.52, all-positive
-# 0.29); the full evaluation (docs/results.md) gives closed-set full-view mIoU^i 52.4.
+# Closed-vocabulary queries on four held-out shapes (17 queries; all-positive IoU 0.29); the
+# full evaluation (docs/results.md) gives closed-set full-view mIoU^i 58.0.
 MIN_HELD_OUT_IOU = 0.35
 
 pytestmark = pytest.mark.skipif(
@@ -32,6 +32,7 @@ def test_shipped_checkpoint_is_the_small_preset_and_fits_the_repository():
     trained = load_config(CONFIG)
     assert lm["max_layers"] == trained.llm_max_layers
     assert config["num_points"] == trained.num_points
+    assert config["ablation"]["llm_input"] == trained.llm_input == "none"
     assert config["point_backbone"]["channels"] == list(trained.point_backbone_channels)
     assert (DEFAULT_CHECKPOINT / "model.safetensors").stat().st_size < 50e6
 
