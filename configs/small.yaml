@@ -1,6 +1,6 @@
 # The shipped `small` model: SmolLM2-135M-Instruct (all 30 layers, LoRA r=16) + small encoders,
-# sized to train on a shared 2-core CPU in about 80 minutes (stage 0 ~12, stage 1 ~20, stage 2
-# ~45 of which 11 fit the prompt head; docs/results.md). Data: python -m voxafford_core.data.generate
+# sized to train on a shared 2-core CPU in about 70 minutes (stage 0 ~12, stage 1 ~20, stage 2
+# ~36 of which 11 fit the prompt head; docs/results.md). Data: python -m voxafford_core.data.generate
 #   --out /tmp/vtrain/data_seed1 --seed 1 --shapes-per-class 20 --val-fraction 0 --views-per-shape 2
 preset: small
 use_fusion: true
