@@ -148,11 +148,9 @@ def load_predictor(config: DetectorConfig):
 
     dtype = getattr(torch, config.dtype)
     if config.preset:
-        predictor = AffordancePredictor.from_preset(
-            config.preset, device=config.device, dtype=dtype
+        return AffordancePredictor.from_preset(
+            config.preset, device=config.device, dtype=dtype, samplings=config.samplings
         )
-        predictor.samplings = config.samplings
-        return predictor
     return AffordancePredictor.from_checkpoint(
         config.checkpoint or None, device=config.device, dtype=dtype, samplings=config.samplings
     )

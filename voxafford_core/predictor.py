@@ -6,10 +6,10 @@ key/value cache over the prompt prefix. ``query`` then runs the LLM over the que
 tokens, the fusion, propagation and decoder, and maps the scores back to the original points.
 
 With ``samplings=K > 1`` the scene is encoded K times, farthest-point sampling starting at K
-points spread over the input, and ``query`` averages the K score maps. The language side of a
-model trained on this CPU budget turns on small changes of its point tokens (docs/results.md,
-"What is left"), so one sampling can put a pan's grasp mask on its rim and another on its
-handle; the average is steadier, at K times the cost of a query.
+points spread over the input, and ``query`` averages the K score maps, at K times the cost.
+It steadies a model whose LLM reads point tokens (``llm_input='point'``): on this CPU budget
+their small changes with the sampling could move a pan's grasp mask from its handle to its rim
+(docs/results.md). The shipped model reads the instruction only and changes little with K.
 """
 
 from __future__ import annotations
@@ -43,7 +43,6 @@ class AffordancePredictor:
         self.model = model.to(device=self.device, dtype=dtype).eval()
         # One (encoding, back index) per sampling of the current scene.
         self._scenes: list[tuple[SceneEncoding, torch.Tensor]] = []
-        self._num_input = 0
 
     # ----------------------------------------------------------------------------- constructors
     @classmethod
@@ -74,12 +73,14 @@ class AffordancePredictor:
         seed: int = 0,
         device: str | torch.device = "cpu",
         dtype: torch.dtype = torch.float32,
+        samplings: int = 1,
         **overrides,
     ) -> AffordancePredictor:
         """An untrained model of a preset (random parts seeded with ``seed``)."""
         from voxafford_core.build import build_voxafford
 
-        return cls(build_voxafford(preset, seed=seed, **overrides), device=device, dtype=dtype)
+        model = build_voxafford(preset, seed=seed, **overrides)
+        return cls(model, device=device, dtype=dtype, samplings=samplings)
 
     @property
     def samplings(self) -> int:
@@ -123,7 +124,6 @@ class AffordancePredictor:
                 # Map every input point to its nearest sampled point; scores come from there.
                 scenes.append((scene, nearest_neighbor_map(full, sampled)))
         self._scenes = scenes
-        self._num_input = pts.shape[0]
 
     def _resample(self, pts: torch.Tensor, k: int = 0, count: int = 1) -> torch.Tensor:
         """Sampling ``k`` of ``count``: FPS from the point ``k / count`` of the way through."""

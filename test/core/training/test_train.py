@@ -55,6 +55,13 @@ def _cfg(data, out, *extra):
     )
 
 
+def _with_stage0_of(run: Path, run_dir: Path) -> Path:
+    """``run_dir`` holding a copy of ``run``'s finished stage 0, so a run there starts at 1."""
+    (run_dir / "stage0").mkdir(parents=True)
+    shutil.copytree(run / "stage0" / "model", run_dir / "stage0" / "model")
+    return run_dir
+
+
 def _weights(directory: Path) -> dict[str, torch.Tensor]:
     return load_file(str(directory / "model.safetensors"))
 
@@ -153,9 +160,7 @@ def test_stage1_with_part_prompts_pretrains_backbone_and_decoder_only(
     full_run, mini_data, tmp_path
 ):
     out, _ = full_run
-    run_dir = tmp_path / "parts"
-    (run_dir / "stage0").mkdir(parents=True)
-    shutil.copytree(out / "stage0" / "model", run_dir / "stage0" / "model")
+    run_dir = _with_stage0_of(out, tmp_path / "parts")
     cfg = _cfg(
         mini_data,
         run_dir,
@@ -240,9 +245,7 @@ def test_prompt_targets_average_the_parts_that_carry_an_affordance(tmp_path):
 
 def test_prompt_alignment_pulls_the_prompts_to_their_parts(full_run, mini_data, tmp_path):
     out, _ = full_run
-    run_dir = tmp_path / "align"
-    (run_dir / "stage0").mkdir(parents=True)
-    shutil.copytree(out / "stage0" / "model", run_dir / "stage0" / "model")
+    run_dir = _with_stage0_of(out, tmp_path / "align")
     cfg = _cfg(mini_data, run_dir, "stage1.prompt=part_embedding", "stage1.steps=2")
     run(cfg, stages=[1], progress=False)
     with pytest.raises(ValueError, match="stage-2 loss"):
@@ -317,9 +320,7 @@ def test_ablation_run_starts_from_another_runs_checkpoint(full_run, mini_data, t
 
 def test_a_run_without_scene_input_trains_and_loads(full_run, mini_data, tmp_path):
     out, _ = full_run
-    run_dir = tmp_path / "blind"
-    (run_dir / "stage0").mkdir(parents=True)
-    shutil.copytree(out / "stage0" / "model", run_dir / "stage0" / "model")
+    run_dir = _with_stage0_of(out, tmp_path / "blind")
     # It starts from a run with scene input (its scene projector is left out), and its
     # frozen_groups may name the scene projector, which this model has no parameters in.
     cfg = _cfg(
