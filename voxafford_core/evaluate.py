@@ -1,7 +1,7 @@
 """Evaluate a VoxAfford checkpoint with the OpenAD protocol and the paper's metrics.
 
     python -m voxafford_core.evaluate [--checkpoint DIR] --data DIR --split open|closed
-        --view full|partial [--queries FILE] [--out FILE] [--renders DIR]
+        --view full|partial [--queries FILE] [--out FILE] [--records FILE] [--renders DIR]
 
 ``--data`` is a data root with ``openad/`` (and, when present, ``affordancenet/``) files of held-out
 shapes, e.g. ``python -m voxafford_core.data.generate --seed 1000 --val-fraction 1``; the OpenAD
@@ -162,7 +162,9 @@ def evaluate(
     """Metrics ``{"class": {...}, "instance": {...}}`` (percent) and per-instance records.
 
     ``predictor`` has ``set_scene(points)`` and ``query(list[str]) -> (Q, N)`` scores.
-    A record: ``{"index", "affordance", "iou", "scores" (N,)}`` for rendering.
+    A record: ``{"index", "split", "shape_id", "category", "view" ('full' or 'partial'), "view_id",
+    "affordance", "iou", "scores" (N,)}``,
+    for rendering and for comparing two models instance by instance (:func:`write_records`).
     """
     from tqdm import tqdm
 
@@ -186,11 +188,36 @@ def evaluate(
             pred = scores[AFFORDANCES.index(aff)]
             inst.update(pred, gt)
             p, g = pred > PRED_THRESHOLD, gt >= 0.5
-            iou = float((p & g).sum() / max(1, (p | g).sum()))
+            union = int((p | g).sum())
+            iou = float((p & g).sum() / union) if union else 1.0  # as InstanceMetrics counts it
             records.append(
-                {"index": i, "affordance": aff, "iou": iou, "scores": pred.astype(np.float32)}
+                {
+                    "index": i,
+                    "split": split,
+                    "shape_id": cloud.shape_id,
+                    "category": cloud.category,
+                    "view": "partial" if cloud.view else "full",
+                    "view_id": cloud.view,  # which partial view ('' for a full shape)
+                    "affordance": aff,
+                    "iou": iou,
+                    "scores": pred.astype(np.float32),
+                }
             )
     return {"class": cls.compute(), "instance": inst.compute()}, records
+
+
+RECORD_KEYS = ("split", "shape_id", "category", "view", "view_id", "affordance", "iou")
+"""What ``--records`` keeps of a record: enough to pair two models' instances."""
+
+
+def write_records(path: str | Path, records: Sequence[dict]) -> None:
+    """The instances of :func:`evaluate` as JSON lines (``RECORD_KEYS``; no scores), the input of
+    ``python -m voxafford_core.compare``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w") as f:
+        for rec in records:
+            f.write(json.dumps({k: rec[k] for k in RECORD_KEYS}) + "\n")
 
 
 def format_tables(metrics: dict[str, dict[str, float]], title: str = "") -> str:
@@ -229,6 +256,12 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
         "--queries", default=None, help="JSON {affordance: phrase or [phrases]} to ask instead"
     )
     parser.add_argument("--out", default=None, help="write the metrics JSON here")
+    parser.add_argument(
+        "--records",
+        default=None,
+        help="write every instance's IoU here (JSON lines), to compare two models instance by "
+        "instance with python -m voxafford_core.compare",
+    )
     parser.add_argument(
         "--renders", default=None, help="PNG directory (default: beside --out, or ./eval_renders)"
     )
@@ -276,6 +309,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, dict[str, float]]:
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(metrics, indent=2) + "\n")
+    if args.records:
+        write_records(args.records, records)
     render_dir = (
         Path(args.renders)
         if args.renders

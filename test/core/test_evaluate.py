@@ -187,10 +187,20 @@ def test_cli_writes_json_and_renders(heldout, tmp_path, capsys):
             "2",
             "--samplings",
             "2",
+            "--records",
+            str(tmp_path / "res" / "records.jsonl"),
         ]
     )
     saved = json.loads(out.read_text())
     assert saved.keys() == {"class", "instance"} and saved == metrics
+    # --records keeps every instance's IoU, and their mean is the table's mIoU^i.
+    lines = [json.loads(x) for x in (tmp_path / "res" / "records.jsonl").read_text().splitlines()]
+    assert len(lines) == sum(len(c.masks) for c in load_clouds(heldout, "full"))
+    keys = {"split", "shape_id", "category", "view", "view_id", "affordance", "iou"}
+    assert all(set(r) == keys for r in lines)
+    assert {r["split"] for r in lines} == {"open"} and {r["view"] for r in lines} == {"full"}
+    mean = 100.0 * np.mean([r["iou"] for r in lines])
+    assert mean == pytest.approx(saved["instance"]["mIoU"])
     assert set(saved["class"]) == {"mIoU", "Acc", "mAcc"}
     assert set(saved["instance"]) == {"mIoU", "mAcc", "mPrec", "mRec", "mAP50"}
     assert all(0.0 <= v <= 100.0 for level in saved.values() for v in level.values())

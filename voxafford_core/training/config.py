@@ -114,8 +114,10 @@ class StageConfig:
     )
     prompt_teacher: str = param(
         "",
-        description="stage 1's part-prompt file for lambda_align and fit_prompt_head "
-        "('': OUTPUT/stage1/part_prompts.safetensors of this run)",
+        description="stage 2: stage 1's part-prompt file for lambda_align and fit_prompt_head "
+        "('': OUTPUT/stage1/part_prompts.safetensors of this run); stage 1 with "
+        "part_embedding: the prompts to start from, to continue an earlier stage 1 (with "
+        "init_from its checkpoint; '': a fresh start)",
     )
     sampling: str = param(
         "random",

@@ -467,6 +467,8 @@ def _part_prompt_spec(cfg, model, accelerator, sc, items, groups, draw) -> Stage
         num_parts=len(parts),
         dim=model.config.decoder.dim,
     )
+    if sc.prompt_teacher:
+        _start_part_prompts(seg, parts, load_part_prompts(sc.prompt_teacher))
     rank, world = accelerator.process_index, accelerator.num_processes
 
     def compute(module, step, gen):
@@ -493,6 +495,23 @@ def _part_prompt_spec(cfg, model, accelerator, sc, items, groups, draw) -> Stage
             PartPrompts(parts, seg.part_prompt.weight, seg.norm.weight, seg.norm.bias),
         ),
     )
+
+
+def _start_part_prompts(seg, parts: list[str], start: "PartPrompts") -> None:
+    """Continue an earlier stage 1: its prompts (and LayerNorm) for the parts both runs know;
+    a part it did not have keeps its fresh start."""
+    if seg.norm.weight.shape != start.norm_weight.shape:
+        raise ValueError(
+            f"stage1.prompt_teacher: prompts of width {start.norm_weight.shape[0]}, "
+            f"the decoder takes {seg.norm.weight.shape[0]}"
+        )
+    table = start.raw_table()
+    with torch.no_grad():
+        for i, name in enumerate(parts):
+            if name in table:
+                seg.part_prompt.weight[i].copy_(table[name])
+        seg.norm.weight.copy_(start.norm_weight)
+        seg.norm.bias.copy_(start.norm_bias)
 
 
 @dataclasses.dataclass

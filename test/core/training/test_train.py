@@ -217,6 +217,52 @@ def test_stage1_with_part_prompts_pretrains_backbone_and_decoder_only(
         load_config(None, ["stage1.prompt=words"])
 
 
+def test_stage1_continues_from_an_earlier_stage1(full_run, mini_data, tmp_path):
+    out, _ = full_run
+    parts = ("stage1.prompt=part_embedding", "stage1.queries_per_shape=3")
+    first = _with_stage0_of(out, tmp_path / "first")
+    # A large rate, so the earlier run's prompts are far from where a fresh table starts.
+    run(
+        _cfg(mini_data, first, *parts, "stage1.steps=3", "stage1.lr=0.05", "stage1.warmup_steps=0"),
+        stages=[1],
+        progress=False,
+    )
+    earlier = load_part_prompts(first / "stage1" / PART_PROMPTS_FILE)
+    # One step at a learning rate of ~0 from the earlier checkpoint and prompts: the same prompts.
+    more = [
+        f"init_from={first / 'stage1' / 'model'}",
+        f"stage1.prompt_teacher={first / 'stage1' / PART_PROMPTS_FILE}",
+        "stage1.steps=1",
+        "stage1.lr=1e-12",
+        "stage1.warmup_steps=0",
+    ]
+    run(_cfg(mini_data, tmp_path / "again", *parts, *more), stages=[1], progress=False)
+    again = load_part_prompts(tmp_path / "again" / "stage1" / PART_PROMPTS_FILE)
+    assert again.parts == earlier.parts
+    assert torch.allclose(again.raw, earlier.raw, atol=1e-6)
+    assert torch.allclose(again.norm_weight, earlier.norm_weight, atol=1e-6)
+    w1, w2 = _weights(first / "stage1" / "model"), _weights(tmp_path / "again" / "stage1" / "model")
+    assert all(torch.allclose(w1[k], w2[k], atol=1e-6) for k in w1 if k.startswith("decoder."))
+    # Without the prompts file the table starts afresh.
+    fresh = [m for m in more if not m.startswith("stage1.prompt_teacher")]
+    run(_cfg(mini_data, tmp_path / "fresh", *parts, *fresh), stages=[1], progress=False)
+    new = load_part_prompts(tmp_path / "fresh" / "stage1" / PART_PROMPTS_FILE)
+    assert (new.raw - earlier.raw).abs().max() > 0.05
+    # Prompts of another width are refused with the reason.
+    narrow = PartPrompts(
+        earlier.parts, earlier.raw[:, :4], earlier.norm_weight[:4], earlier.norm_bias[:4]
+    )
+    save_part_prompts(tmp_path / "narrow.safetensors", narrow)
+    bad = [
+        m
+        if not m.startswith("stage1.prompt_teacher")
+        else f"stage1.prompt_teacher={tmp_path / 'narrow.safetensors'}"
+        for m in more
+    ]
+    with pytest.raises(ValueError, match="width 4"):
+        run(_cfg(mini_data, tmp_path / "bad", *parts, *bad), stages=[1], progress=False)
+
+
 def test_prompt_targets_average_the_parts_that_carry_an_affordance(tmp_path):
     handle, body, edge = torch.ones(4), torch.full((4,), 3.0), torch.full((4,), -1.0)
     path = tmp_path / "parts.safetensors"
