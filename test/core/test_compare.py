@@ -76,19 +76,19 @@ def test_mismatched_or_bad_records_are_refused(tmp_path, capsys):
     with pytest.raises(ValueError, match="twice"):
         read_records([a, a])
     (tmp_path / "bad.jsonl").write_text('{"split": "open"}\n')
-    with pytest.raises(ValueError, match="bad.jsonl:1"):
+    with pytest.raises(ValueError, match=r"bad\.jsonl:1"):
         read_records([tmp_path / "bad.jsonl"])
     high = _write(tmp_path / "h.jsonl", [("open", "full", "s1", "grasp", 1.5)])
     with pytest.raises(ValueError, match="outside"):
         read_records([high])
-    with pytest.raises(SystemExit, match="No such file|no records|not"):
+    with pytest.raises(SystemExit, match=r"No such file|no records|not"):
         main(["--a", str(tmp_path / "missing.jsonl"), "--b", str(b)])
 
 
 def test_cli_prints_and_writes(tmp_path, capsys):
     rows = [("open", "full", f"s{i}", "grasp", 0.5 + 0.01 * i) for i in range(5)]
     a = _write(tmp_path / "a.jsonl", rows)
-    b = _write(tmp_path / "b.jsonl", [r[:4] + (0.5,) for r in rows])
+    b = _write(tmp_path / "b.jsonl", [(*r[:4], 0.5) for r in rows])
     out = tmp_path / "cmp" / "rows.json"
     main(["--a", str(a), "--b", str(b), "--names", "full", "ablation", "--out", str(out)])
     printed = capsys.readouterr().out

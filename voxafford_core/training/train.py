@@ -497,7 +497,7 @@ def _part_prompt_spec(cfg, model, accelerator, sc, items, groups, draw) -> Stage
     )
 
 
-def _start_part_prompts(seg, parts: list[str], start: "PartPrompts") -> None:
+def _start_part_prompts(seg, parts: list[str], start: PartPrompts) -> None:
     """Continue an earlier stage 1: its prompts (and LayerNorm) for the parts both runs know;
     a part it did not have keeps its fresh start."""
     if seg.norm.weight.shape != start.norm_weight.shape:
