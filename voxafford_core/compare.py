@@ -8,9 +8,9 @@ queries (one per split and view, any number). Instances are paired by (split, vi
 partial view, affordance). For every (split, view) and for all of them together it prints
 mIoU^i of both models, their difference, a 95 % confidence interval of that difference from a
 paired bootstrap over clouds (the instances of one cloud are resampled together, since they
-share its points), and the bootstrap's share of resamples in which A is not ahead. The interval covers which clouds
-the benchmark happened to draw; the training run's own seed is a further source of spread that
-only more training runs measure.
+share its points), and the bootstrap's share of resamples in which A is not ahead. The
+interval covers which clouds the benchmark happened to draw; the training run's own seed is a
+further source of spread that only more training runs measure.
 """
 
 from __future__ import annotations
