@@ -47,7 +47,11 @@ SPLIT_FILE = "val"
 @dataclass
 class EvalCloud:
     """One evaluation cloud: ``points (N, 3)``, OpenAD ``labels (N,)`` over 19 classes and the
-    per-affordance soft ground truth ``masks`` {affordance: (N,)} of the affordances present."""
+    per-affordance soft ground truth ``masks`` {affordance: (N,)} of the affordances present.
+
+    ``position`` is its place among all clouds of its view in the data set; it seeds the
+    templates of its queries, so that a ``max_clouds`` subset asks each cloud exactly what the
+    whole set asks it (-1: its place in the list being evaluated)."""
 
     shape_id: str
     category: str
@@ -55,6 +59,7 @@ class EvalCloud:
     points: np.ndarray
     labels: np.ndarray
     masks: dict[str, np.ndarray] = field(default_factory=dict)
+    position: int = -1
 
 
 def _openad_dir(root: Path) -> Path:
@@ -90,7 +95,11 @@ def load_clouds(data_dir: str | Path, view: str, *, max_clouds: int = 0) -> list
                 for c in np.unique(sh.labels)
                 if sh.classes[int(c)] != "none"
             }
-        out.append(EvalCloud(sh.shape_id, sh.category, sh.view, sh.points, sh.labels, masks))
+        out.append(
+            EvalCloud(
+                sh.shape_id, sh.category, sh.view, sh.points, sh.labels, masks, position=len(out)
+            )
+        )
     if not out:
         raise ValueError(f"no {view} clouds found under {root}")
     if max_clouds and max_clouds < len(out):
@@ -175,7 +184,8 @@ def evaluate(
     )
     records = []
     for i, cloud in enumerate(tqdm(clouds, desc=f"eval {split}", disable=not progress)):
-        texts = query_texts(cloud.category, split, queries, seed, i)
+        index = cloud.position if cloud.position >= 0 else i
+        texts = query_texts(cloud.category, split, queries, seed, index)
         flat = [t for group in texts for t in group]
         predictor.set_scene(cloud.points)
         raw = np.asarray(predictor.query(flat), dtype=np.float64)

@@ -137,6 +137,34 @@ def test_a_subset_keeps_every_category_in_range(heldout):
     assert [c.category for c in clouds] == ["mug", "door"]
 
 
+class TextLog:
+    """Scores nothing; remembers the texts each scene was asked."""
+
+    def __init__(self):
+        self.asked = []
+
+    def set_scene(self, points):
+        self.n = len(points)
+        self.asked.append([])
+
+    def query(self, texts):
+        self.asked[-1] += texts
+        return np.zeros((len(texts), self.n))
+
+
+def test_a_subset_asks_each_cloud_what_the_whole_set_asks(heldout):
+    whole, part = TextLog(), TextLog()
+    clouds = load_clouds(heldout, "full")
+    subset = load_clouds(heldout, "full", max_clouds=2)
+    assert [c.position for c in clouds] == [0, 1, 2] and [c.position for c in subset] == [0, 2]
+    evaluate(whole, clouds, split="open", progress=False)
+    evaluate(part, subset, split="open", progress=False)
+    assert part.asked == [whole.asked[0], whole.asked[2]]
+    # Seeded by the place in the subset (1, not 2), the door would have been asked otherwise.
+    by_list_place = [t for group in query_texts("door", "open", {}, 0, 1) for t in group]
+    assert part.asked[1] != by_list_place
+
+
 def test_open_set_queries_use_the_open_names_only():
     open_texts = query_texts("mug", "open", {}, seed=0, index=3)
     closed_texts = query_texts("mug", "closed", {}, seed=0, index=3)
