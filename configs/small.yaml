@@ -1,6 +1,7 @@
 # The shipped `small` model: SmolLM2-135M-Instruct (all 30 layers, LoRA r=16) + small encoders,
 # sized to train on a shared 2-core CPU in about 70 minutes (stage 0 ~12, stage 1 ~20, stage 2
-# ~36 of which 11 fit the prompt head; docs/results.md). Data: python -m voxafford_core.data.generate
+# ~36 of which 11 fit the prompt head), about 100 with the shipped run's second stage 1
+# (docs/results.md). Data: python -m voxafford_core.data.generate
 #   --out /tmp/vtrain/data_seed1 --seed 1 --shapes-per-class 20 --val-fraction 0 --views-per-shape 2
 preset: small
 use_fusion: true
@@ -30,7 +31,10 @@ stage0:
   pointbert_batch_size: 16
   pointbert_lr: 0.001
 stage1:                  # part segmentation of f_PB and f_AFD
-  steps: 2500            # 1500 was short: held-out part IoU 0.55, 0.62 at 2500 (2-stage f_PB)
+  steps: 2500            # 1500 was short: held-out part IoU 0.55, 0.62 at 2500 (2-stage f_PB).
+                         # The shipped model's stage 1 then ran 2500 more steps at lr 5e-4 from
+                         # this one (init_from + stage1.prompt_teacher): held-out part IoU
+                         # 0.634 -> 0.681, open-set mIoU^i 38.5 -> 40.9 (docs/results.md)
   prompt: part_embedding # a learned prompt per part name (see StageConfig.prompt)
   batch_size: 2          # shapes per step ...
   queries_per_shape: 4   # ... each asked for up to 4 of its parts

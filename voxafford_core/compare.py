@@ -9,8 +9,9 @@ partial view, affordance). For every (split, view) and for all of them together 
 mIoU^i of both models, their difference, a 95 % confidence interval of that difference from a
 paired bootstrap over clouds (the instances of one cloud are resampled together, since they
 share its points), and the bootstrap's share of resamples in which A is not ahead. The
-interval covers which clouds the benchmark happened to draw; the training run's own seed is a
-further source of spread that only more training runs measure.
+interval covers which clouds the benchmark happened to draw; the wording of the queries
+(``evaluate --seed``) and the training run's own seed are further sources of spread, measured
+only by evaluating again with another ``--seed`` and by training again.
 """
 
 from __future__ import annotations
