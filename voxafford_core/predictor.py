@@ -162,10 +162,13 @@ class AffordancePredictor:
             if not isinstance(t, str) or not t.strip():
                 raise ValueError(f"query text must be a non-empty string, got {t!r}")
         instructions = [as_instruction(t) for t in texts]
-        total = None
+        total, tokens = None, None
         with torch.inference_mode():
             for scene, back_index in self._scenes:
-                logits = self.model.decode(scene, instructions).logits
+                # Without scene tokens in the LLM, one LLM pass serves every sampling.
+                if tokens is None or self.model.tokens_depend_on_scene:
+                    tokens = self.model.instruction_tokens(scene, instructions)
+                logits, _ = self.model.decode_tokens(scene, tokens)
                 scores = torch.sigmoid(logits.float())[:, back_index]
                 total = scores if total is None else total + scores
         out = (total / len(self._scenes)).cpu().numpy().astype(np.float32)

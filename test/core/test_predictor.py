@@ -138,6 +138,31 @@ def test_samplings_average_the_score_maps_of_spread_fps_starts(predictor):
     assert len(ensemble._scenes) == 1
 
 
+@pytest.mark.parametrize("llm_input", ["point", "none"])
+def test_samplings_run_the_llm_once_when_it_reads_no_scene(llm_input, monkeypatch):
+    pred = AffordancePredictor.from_preset("tiny", seed=0, ablation={"llm_input": llm_input})
+    pts = _cloud(900, seed=6)
+    pred.set_scene(pts)
+    single = pred.query(["grasp", "lift"])
+    ensemble = AffordancePredictor(pred.model, samplings=3)
+    ensemble.set_scene(pts)
+    calls = []
+    real = pred.model.affordance_tokens
+    monkeypatch.setattr(
+        pred.model, "affordance_tokens", lambda *a: calls.append(1) or real(*a), raising=True
+    )
+    got = ensemble.query(["grasp", "lift"])
+    assert len(calls) == (3 if llm_input == "point" else 1)
+    assert got.shape == single.shape and np.isfinite(got).all()
+    # The shared pass gives what three separate passes give.
+    separate = []
+    for scene, back in ensemble._scenes:
+        with torch.inference_mode():
+            logits = pred.model.decode(scene, ["Grasp.", "Lift."]).logits
+        separate.append(torch.sigmoid(logits.float())[:, back].numpy())
+    np.testing.assert_allclose(got, np.mean(separate, axis=0), atol=1e-5)
+
+
 @pytest.mark.parametrize("bad", [0, -1, 1.5, True])
 def test_samplings_must_be_a_positive_integer(predictor, bad):
     with pytest.raises(ValueError, match="samplings"):

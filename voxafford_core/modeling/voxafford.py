@@ -454,6 +454,19 @@ class VoxAfford(nn.Module):
         aux.update(tokens=tokens, enhanced_tokens=enhanced, prompt=p_aff)
         return logits, aux
 
+    @property
+    def tokens_depend_on_scene(self) -> bool:
+        """Whether the LLM reads scene tokens (``llm_input`` other than 'none'): otherwise the
+        affordance tokens of an instruction are the same over every scene."""
+        return self.config.ablation.llm_input != "none"
+
+    def instruction_tokens(self, scene: SceneEncoding, instructions: Sequence[str]) -> torch.Tensor:
+        """The affordance tokens T ``(Q, K, D)`` of ``instructions`` over ``scene``."""
+        suffix = self.language_model.suffix_batch(
+            list(instructions), None, truncate_after_aff=True, device=scene.features.device
+        )
+        return self.affordance_tokens(scene, suffix)[1]
+
     def decode(
         self,
         scene: SceneEncoding,
