@@ -19,7 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -70,9 +70,6 @@ class Comparison:
     low: float
     high: float
     p_not_ahead: float
-
-    def as_dict(self) -> dict:
-        return dict(self.__dict__)
 
 
 def paired_bootstrap(
@@ -169,7 +166,7 @@ def main(argv: Sequence[str] | None = None) -> list[Comparison]:
     print(format_comparison(rows, tuple(args.names)))
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps([r.as_dict() for r in rows], indent=2) + "\n")
+        Path(args.out).write_text(json.dumps([asdict(r) for r in rows], indent=2) + "\n")
     return rows
 
 

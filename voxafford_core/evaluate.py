@@ -196,10 +196,7 @@ def evaluate(
         cls.update(class_labels(scores), cloud.labels)
         for aff, gt in cloud.masks.items():
             pred = scores[AFFORDANCES.index(aff)]
-            inst.update(pred, gt)
-            p, g = pred > PRED_THRESHOLD, gt >= 0.5
-            union = int((p | g).sum())
-            iou = float((p & g).sum() / union) if union else 1.0  # as InstanceMetrics counts it
+            (iou,) = inst.update(pred, gt)
             records.append(
                 {
                     "index": i,

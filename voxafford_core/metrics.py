@@ -117,9 +117,10 @@ class InstanceMetrics:
         self.gt_threshold = gt_threshold
         self._rows: list[tuple[float, float, float, float]] = []
 
-    def update(self, pred: np.ndarray, gt: np.ndarray, *, from_logits: bool = False) -> None:
+    def update(self, pred: np.ndarray, gt: np.ndarray, *, from_logits: bool = False) -> list[float]:
         """Add masks: ``pred`` ``(N,)`` or ``(B, N)`` probabilities (or logits, or booleans),
-        ``gt`` the same shape, soft scores (>= 0.5 is positive) or booleans."""
+        ``gt`` the same shape, soft scores (>= 0.5 is positive) or booleans. Returns the IoU of
+        each mask added, as mIoU counts it."""
         pred, gt = np.asarray(pred), np.asarray(gt)
         if pred.shape != gt.shape:
             raise ValueError(f"prediction shape {pred.shape} != ground truth shape {gt.shape}")
@@ -131,6 +132,7 @@ class InstanceMetrics:
             prob = 1.0 / (1.0 + np.exp(-pred.astype(np.float64))) if from_logits else pred
             p = prob > self.pred_threshold
         g = gt if gt.dtype == bool else gt >= self.gt_threshold
+        ious = []
         for pm, gm in zip(p, g):
             tp = float(np.sum(pm & gm))
             fp = float(np.sum(pm & ~gm))
@@ -141,6 +143,8 @@ class InstanceMetrics:
             prec = tp / (tp + fp) if tp + fp > 0 else 0.0
             rec = tp / (tp + fn) if tp + fn > 0 else 0.0
             self._rows.append((iou, acc, prec, rec))
+            ious.append(iou)
+        return ious
 
     def compute(self) -> dict[str, float]:
         """``{"mIoU", "mAcc", "mPrec", "mRec", "mAP50"}`` in percent."""

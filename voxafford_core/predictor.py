@@ -6,9 +6,10 @@ key/value cache over the prompt prefix. ``query`` then runs the LLM over the que
 tokens, the fusion, propagation and decoder, and maps the scores back to the original points.
 
 With ``samplings=K > 1`` the scene is encoded K times, farthest-point sampling starting at K
-points spread over the input, and ``query`` averages the K score maps, at K times the cost.
-It steadies a model whose LLM reads point tokens (``llm_input='point'``): on this CPU budget
-their small changes with the sampling could move a pan's grasp mask from its handle to its rim
+points spread over the input, and ``query`` averages the K score maps, at K times the cost of
+the scene encoding and the decoder (and of the LLM when it reads scene tokens). It steadies a
+model whose LLM reads point tokens (``llm_input='point'``): on this CPU budget their small
+changes with the sampling could move a pan's grasp mask from its handle to its rim
 (docs/results.md). The shipped model reads the instruction only and changes little with K.
 """
 

@@ -24,24 +24,14 @@ def _write(path, rows):
 
 
 def test_hand_computed_difference_and_groups(tmp_path):
-    a = _write(
-        tmp_path / "a.jsonl",
-        [
-            ("open", "full", "s1", "grasp", 0.8),
-            ("open", "full", "s1", "contain", 0.4),
-            ("open", "full", "s2", "grasp", 0.6),
-            ("closed", "full", "s1", "grasp", 0.5),
-        ],
-    )
-    b = _write(
-        tmp_path / "b.jsonl",
-        [
-            ("open", "full", "s1", "grasp", 0.6),
-            ("open", "full", "s1", "contain", 0.4),
-            ("open", "full", "s2", "grasp", 0.3),
-            ("closed", "full", "s1", "grasp", 0.5),
-        ],
-    )
+    keys = [
+        ("open", "full", "s1", "grasp"),
+        ("open", "full", "s1", "contain"),
+        ("open", "full", "s2", "grasp"),
+        ("closed", "full", "s1", "grasp"),
+    ]
+    a = _write(tmp_path / "a.jsonl", [(*k, x) for k, x in zip(keys, [0.8, 0.4, 0.6, 0.5])])
+    b = _write(tmp_path / "b.jsonl", [(*k, x) for k, x in zip(keys, [0.6, 0.4, 0.3, 0.5])])
     rows = {r.group: r for r in compare(read_records([a]), read_records([b]), resamples=2000)}
     assert list(rows) == ["closed full", "open full", "all"]
     op = rows["open full"]

@@ -63,6 +63,10 @@ def test_instance_level_hand_computed() -> None:
     assert out["mPrec"] == pytest.approx(100 * (0.75 + 0.0) / 2)
     assert out["mRec"] == pytest.approx(100 * (0.75 + 0.0) / 2)
     assert out["mAP50"] == pytest.approx(50.0)  # one of two predictions has IoU >= 0.5
+    # update returns each mask's IoU as the mean counts it; an empty union counts 1.
+    acc = InstanceMetrics()
+    assert acc.update(np.stack([p1, p2]), np.stack([gt1, gt2])) == pytest.approx([0.6, 0.0])
+    assert acc.update(np.zeros(8), np.zeros(8)) == [1.0]
 
 
 def test_instance_level_thresholds_and_logits() -> None:

@@ -148,9 +148,7 @@ def test_samplings_run_the_llm_once_when_it_reads_no_scene(llm_input, monkeypatc
     ensemble.set_scene(pts)
     calls = []
     real = pred.model.affordance_tokens
-    monkeypatch.setattr(
-        pred.model, "affordance_tokens", lambda *a: calls.append(1) or real(*a), raising=True
-    )
+    monkeypatch.setattr(pred.model, "affordance_tokens", lambda *a: calls.append(1) or real(*a))
     got = ensemble.query(["grasp", "lift"])
     assert len(calls) == (3 if llm_input == "point" else 1)
     assert got.shape == single.shape and np.isfinite(got).all()
