@@ -145,27 +145,42 @@ class VoxelTokenFusion(nn.Module):
             valid.append(mask)
         return VoxelMemory(keys=keys, values=values, valid=valid)
 
-    def forward(
-        self, tokens: torch.Tensor, memory: VoxelMemory
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Returns ``(T_hat (B, K, D), alpha (B, K))``."""
+    def retrieve(self, tokens: torch.Tensor, memory: VoxelMemory) -> torch.Tensor:
+        """Eq. (1): the geometry g_j ``(B, K, D)`` each token retrieves from its scale."""
         if tokens.shape[1] != len(self.scales):
             raise ValueError(
                 f"fusion expects {len(self.scales)} tokens (one per scale), got {tokens.shape[1]}"
             )
-        out, alphas = [], []
-        for j, (ret, gate, w) in enumerate(zip(self.retrieval, self.gates, self.W)):
+        out = []
+        for j, ret in enumerate(self.retrieval):
             t = tokens[:, j]
             attn = ret.cross_attn
             q = attn.split_heads(attn.q_proj(t.unsqueeze(1)))
             k, v = attn.split_heads(memory.keys[j]), attn.split_heads(memory.values[j])
             mask = memory.valid[j][:, None, None, :]
             g = torch.nn.functional.scaled_dot_product_attention(q, k, v, attn_mask=mask)
-            g = attn.out_proj(g.transpose(1, 2).reshape(t.shape[0], -1))
-            if self.gate_mode == "compatibility":
-                alpha = gate(t, g)
-            else:
-                alpha = torch.ones(t.shape[0], 1, dtype=t.dtype, device=t.device)
-            out.append(t + alpha * w(g))
-            alphas.append(alpha)
-        return torch.stack(out, dim=1), torch.cat(alphas, dim=1)
+            out.append(attn.out_proj(g.transpose(1, 2).reshape(t.shape[0], -1)))
+        return torch.stack(out, dim=1)
+
+    def gate_values(self, tokens: torch.Tensor, retrieved: torch.Tensor) -> torch.Tensor:
+        """Eq. (2): alpha ``(B, K)`` of tokens ``(B, K, D)`` and their retrievals g."""
+        if self.gate_mode != "compatibility":
+            return torch.ones(tokens.shape[:2], dtype=tokens.dtype, device=tokens.device)
+        return torch.cat(
+            [gate(tokens[:, j], retrieved[:, j]) for j, gate in enumerate(self.gates)], dim=1
+        )
+
+    @torch.no_grad()
+    def open_gates(self) -> None:
+        """Gate biases to 0: alpha_j = 0.5 while the gate weights w_j are still zero."""
+        for gate in self.gates:
+            nn.init.zeros_(gate.w.bias)
+
+    def forward(
+        self, tokens: torch.Tensor, memory: VoxelMemory
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Returns ``(T_hat (B, K, D), alpha (B, K))``."""
+        g = self.retrieve(tokens, memory)
+        alpha = self.gate_values(tokens, g)
+        out = [tokens[:, j] + alpha[:, j : j + 1] * w(g[:, j]) for j, w in enumerate(self.W)]
+        return torch.stack(out, dim=1), alpha

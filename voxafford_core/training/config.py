@@ -112,6 +112,13 @@ class StageConfig:
         "in the token aggregation, as the plain mean of the enhanced tokens (0: a zero "
         "aggregation; the fusion then gets no gradient through the prompt at first)",
     )
+    fit_fusion: bool = param(
+        False,
+        description="stage 2 with fit_prompt_head and prompt_mean_share > 0: then fit the "
+        "fusion's W_j by least squares on the same queries, so that each query's enhanced "
+        "tokens start to carry what its fitted prompt misses of its target, from the geometry "
+        "they retrieve; opens the gates to 0.5 (otherwise W_j start at zero)",
+    )
     prompt_teacher: str = param(
         "",
         description="stage 2: stage 1's part-prompt file for lambda_align and fit_prompt_head "

@@ -251,22 +251,28 @@ def prompt_targets(
 
 def _fit_prompt_head(cfg, model, accelerator, groups, draw, part_prompts, raw_targets, teachers):
     """Least-squares start of the prompt head on PROMPT_FIT_SHAPES shapes' queries (the same in
-    every process): see :meth:`VoxAfford.fit_prompt_head`."""
+    every process): see :meth:`VoxAfford.fit_prompt_head`; with ``stage2.fit_fusion`` then the
+    fusion's on the same queries (:func:`_fit_fusion`)."""
     gen = torch.Generator().manual_seed(cfg.seed + 1)
     order = np.random.default_rng([cfg.seed, 98]).permutation(len(groups))[:PROMPT_FIT_SHAPES]
     dev = accelerator.device
     was_training = model.training
     model.eval()
-    features, targets, picked, counts = [], [], [], []
+    features, targets, picked, counts, batches = [], [], [], [], []
     chunks = range(0, len(order), 16)
     for start in tqdm(
         chunks, desc="[stage2] fitting the prompt head", disable=not accelerator.is_main_process
     ):
         pts, instructions, _, scene_index, chosen = draw(order[start : start + 16], gen)
-        features.append(model.prompt_head_features(pts.to(dev), instructions, scene_index.to(dev)))
+        per_token = model.prompt_head_features(
+            pts.to(dev), instructions, scene_index.to(dev), per_token=True
+        )
+        features.append(per_token.mean(dim=1))
         targets.append(raw_targets[chosen])
         picked.extend(chosen)
         counts.extend(int((scene_index == j).sum()) for j in range(len(pts)))
+        if cfg.stage2.fit_fusion:
+            batches.append((pts, scene_index, per_token.cpu()))
     valid = teachers[1][torch.tensor(picked, device=dev)].cpu()
     features, targets = torch.cat(features).cpu()[valid], torch.cat(targets).cpu()[valid]
     shape_of = torch.tensor([j for j, f in enumerate(counts) for _ in range(f)])[valid]
@@ -279,10 +285,55 @@ def _fit_prompt_head(cfg, model, accelerator, groups, draw, part_prompts, raw_ta
         ridge=ridge,
         aggregation_share=cfg.stage2.prompt_mean_share,
     )
-    model.train(was_training)
     accelerator.print(
         f"[stage2] prompt head fitted to {len(targets)} queries: held-out alignment by ridge "
         f"{table}; chose {ridge:g}; relative residual {residual:.3f}"
+    )
+    if cfg.stage2.fit_fusion:
+        _fit_fusion(cfg, model, accelerator, batches, valid, targets, shape_of, part_prompts)
+    model.train(was_training)
+
+
+def _fit_fusion(cfg, model, accelerator, batches, valid, targets, shape_of, part_prompts):
+    """Least-squares start of the fusion's W_j (``stage2.fit_fusion``) on the prompt head's
+    queries, after its fit: the gates open to 0.5 and each query's enhanced tokens start to
+    carry what its fitted prompt misses of its target, from the geometry they retrieve
+    (:meth:`VoxAfford.fit_fusion`). The ridge is chosen on held-out shapes, as the head's."""
+    from voxafford_core.modeling.voxafford import ridge_regression
+
+    dev = accelerator.device
+    last = model.token_projection.mlp.layers[-1]
+    model.fusion.open_gates()
+    share = cfg.stage2.prompt_mean_share
+    fusion_features, means = [], []
+    with torch.no_grad():
+        for pts, scene_index, per_token in tqdm(
+            batches, desc="[stage2] fitting the fusion", disable=not accelerator.is_main_process
+        ):
+            tokens = last(per_token.to(dev))
+            fusion_features.append(model.fusion_fit_features(pts.to(dev), tokens, scene_index))
+            means.append(tokens.mean(dim=1))
+    x = torch.cat(fusion_features).cpu()[valid]
+    base = torch.cat(means).cpu()[valid]
+    residuals = targets.float() - base
+    held = shape_of % 5 == 0
+    table: dict = {}
+    if held.any() and not held.all():
+        goal = part_prompts.normalise(targets[held].float())
+        table["none"] = round(float((part_prompts.normalise(base[held]) - goal).pow(2).mean()), 3)
+        flat = share * x.reshape(len(x), -1)
+        for ridge in RIDGES:
+            weight, _ = ridge_regression(flat[~held], residuals[~held], ridge, intercept=False)
+            fit = base[held] + (flat[held].double() @ weight.T).float()
+            table[ridge] = round(float((part_prompts.normalise(fit) - goal).pow(2).mean()), 3)
+        ridge = min((r for r in table if r != "none"), key=table.get)
+    else:
+        ridge = RIDGES[len(RIDGES) // 2]
+    relative = model.fit_fusion(x.to(dev), residuals.to(dev), share=share, ridge=ridge)
+    accelerator.print(
+        f"[stage2] fusion fitted to {len(x)} queries' residuals: held-out alignment (none: "
+        f"without the fusion) by ridge {table}; chose {ridge:g}; relative residual "
+        f"{relative:.3f}"
     )
 
 
@@ -334,8 +385,16 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
     score_text = stage == 2 and sc.lambda_ce > 0
     if stage == 1 and sc.lambda_align > 0:
         raise ValueError("stage1.lambda_align must be 0: prompt alignment is a stage-2 loss")
-    if stage == 1 and sc.fit_prompt_head:
-        raise ValueError("stage1.fit_prompt_head must be false: it fits stage 2's prompt head")
+    if stage == 1 and (sc.fit_prompt_head or sc.fit_fusion):
+        raise ValueError("stage1.fit_prompt_head and fit_fusion must be false: they fit stage 2")
+    if stage == 2 and sc.fit_fusion:
+        if not (sc.fit_prompt_head and sc.prompt_mean_share > 0):
+            raise ValueError(
+                "stage2.fit_fusion needs fit_prompt_head and prompt_mean_share > 0: the fusion "
+                "reaches the prompt through its token aggregation, which the head fit sets"
+            )
+        if not cfg.use_fusion:
+            raise ValueError("stage2.fit_fusion needs use_fusion: true")
     teachers = part_prompts = raw_targets = None
     if stage == 2 and (sc.lambda_align > 0 or sc.fit_prompt_head):
         path = sc.prompt_teacher or Path(cfg.output_dir) / "stage1" / PART_PROMPTS_FILE

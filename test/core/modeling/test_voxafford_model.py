@@ -337,6 +337,57 @@ def test_fitted_prompt_head_makes_each_query_prompt_its_target():
         model.fit_prompt_head(features, torch.full_like(targets, float("nan")), norm_w, norm_b)
 
 
+def test_fitted_fusion_carries_what_the_fitted_head_misses():
+    # A heavy ridge leaves the head's prompts far from their targets; the fusion's W_j, fitted
+    # to those residuals from the geometry each token retrieves, close the gap exactly (six
+    # queries, 3 x D features), and only through the enhanced tokens: with W_j at zero the
+    # prompts are the head's again.
+    model = tiny(ablation={"llm_input": "none"}).eval()
+    with torch.no_grad():
+        for w in model.fusion.W:
+            w.weight.zero_()
+    pts = cloud(2)
+    texts = ["grasp the mug", "pour", "cut it", "grasp the mug", "pour", "cut it"]
+    index = torch.tensor([0, 0, 0, 1, 1, 1])  # the same texts over two scenes
+    dim = model.config.decoder.dim
+    gen = torch.Generator().manual_seed(7)
+    targets = torch.randn(len(texts), dim, generator=gen)
+    norm_w, norm_b = torch.ones(dim), torch.zeros(dim)
+    per_token = model.prompt_head_features(pts, texts, index, per_token=True)
+    assert per_token.shape[:2] == (len(texts), model.config.num_aff_tokens)
+    torch.testing.assert_close(per_token.mean(1), model.prompt_head_features(pts, texts, index))
+    assert (
+        model.fit_prompt_head(
+            per_token.mean(1), targets, norm_w, norm_b, ridge=1e3, aggregation_share=0.5
+        )
+        > 0.5
+    )
+    model.fusion.open_gates()
+    with torch.no_grad():
+        tokens = model.token_projection.mlp.layers[-1](per_token)
+    features = model.fusion_fit_features(pts, tokens, index)
+    residuals = targets - tokens.mean(1)
+    with torch.no_grad():
+        before = model(pts, texts, labels_text=False, scene_index=index).aux
+    torch.testing.assert_close(before["gate"], torch.full_like(before["gate"], 0.5))
+    # Without scene input the tokens of a text are the same in both scenes: only the
+    # retrieved geometry can tell the two targets of one text apart.
+    torch.testing.assert_close(before["tokens"][:3], before["tokens"][3:])
+    assert model.fit_fusion(features, residuals, share=0.5, ridge=1e-9) < 0.02
+    expected = torch.nn.functional.layer_norm(targets, (dim,), norm_w, norm_b)
+    with torch.no_grad():
+        out = model(pts, texts, labels_text=False, scene_index=index).aux
+    assert not torch.allclose(before["prompt"][:, 0], expected, atol=0.1)
+    assert float((out["prompt"][:, 0] - expected).abs().max()) < 0.05
+    assert float((before["prompt"][:, 0] - expected).abs().max()) > 1.0
+    with pytest.raises(ValueError, match="share"):
+        model.fit_fusion(features, residuals, share=0.0)
+    with pytest.raises(ValueError, match="residuals"):
+        model.fit_fusion(features, residuals[:, :3], share=0.5)
+    with pytest.raises(ValueError, match="fusion on"):
+        tiny(ablation={"use_fusion": False}).fit_fusion(features, residuals, share=0.5)
+
+
 def test_without_scene_input_only_the_fusion_makes_tokens_depend_on_the_scene():
     # llm_input='none': the LLM reads the instruction alone, so T is the same for any cloud and
     # the enhanced tokens differ between clouds only through the fusion.

@@ -341,6 +341,33 @@ def test_prompt_alignment_pulls_the_prompts_to_their_parts(full_run, mini_data, 
     run(fitted, stages=[2], progress=False)
     first = json.loads((fitted_dir / "log.jsonl").read_text().splitlines()[0])
     assert first["align"] < 0.2 * values[0]
+    # With the fusion fitted after the head (its path open through half the aggregation), the
+    # W_j leave zero and the gates open; the prompts start as close to their targets or closer.
+    fused_dir = tmp_path / "fused"
+    shutil.copytree(run_dir / "stage1", fused_dir / "stage1")
+    fused = dataclasses.replace(
+        fitted,
+        output_dir=str(fused_dir),
+        stage2=dataclasses.replace(fitted.stage2, prompt_mean_share=0.5, fit_fusion=True),
+    )
+    final = run(fused, stages=[2], progress=False)
+    weights = _weights(final)
+    assert all(float(weights[f"fusion.W.{j}.weight"].norm()) > 0 for j in range(3))
+    assert all(
+        float(weights[f"fusion.gates.{j}.w.bias"]) == pytest.approx(0, abs=1e-6) for j in range(3)
+    )
+    fused_first = json.loads((fused_dir / "log.jsonl").read_text().splitlines()[0])
+    assert fused_first["align"] <= first["align"] + 1e-3
+    with pytest.raises(ValueError, match="fit_fusion needs"):
+        run(
+            dataclasses.replace(
+                fused,
+                output_dir=str(tmp_path / "unfused"),
+                stage2=dataclasses.replace(fused.stage2, prompt_mean_share=0.0),
+            ),
+            stages=[2],
+            progress=False,
+        )
 
 
 def test_ablation_run_starts_from_another_runs_checkpoint(full_run, mini_data, tmp_path):
