@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from voxafford_core.data.affordances import AFFORDANCES, OPENAD_CLASSES, OPENAD_OPEN_NAMES
-from voxafford_core.data.instructions import make_instruction, object_phrase
+from voxafford_core.data.instructions import make_instruction, object_phrase, unname_object
 from voxafford_core.data.readers import read_affordancenet, read_openad
 from voxafford_core.metrics import NONE_CLASS, ClassMetrics, InstanceMetrics
 
@@ -133,9 +133,16 @@ def load_queries(path: str | Path | None) -> dict[str, list[str]]:
 
 
 def query_texts(
-    category: str, split: str, queries: dict[str, list[str]], seed: int, index: int
+    category: str,
+    split: str,
+    queries: dict[str, list[str]],
+    seed: int,
+    index: int,
+    *,
+    name_object: bool = True,
 ) -> list[list[str]]:
-    """For each of the 18 affordances, the texts to ask about a ``category`` cloud."""
+    """For each of the 18 affordances, the texts to ask about a ``category`` cloud; without
+    ``name_object`` they ask about "the object" (:func:`unname_object`)."""
     vocabulary = {"open": "open", "closed": "closed"}.get(split)
     if vocabulary is None:
         raise ValueError(f"split must be 'open' or 'closed', got {split!r}")
@@ -148,6 +155,8 @@ def query_texts(
             texts.append(
                 [make_instruction(category, aff, rng, vocabulary=vocabulary, allow_part=False)]
             )
+    if not name_object:
+        texts = [[unname_object(t, category) for t in group] for group in texts]
     return texts
 
 
@@ -166,6 +175,7 @@ def evaluate(
     split: str,
     queries: dict[str, list[str]] | None = None,
     seed: int = 0,
+    name_object: bool = True,
     progress: bool = True,
 ) -> tuple[dict[str, dict[str, float]], list[dict]]:
     """Metrics ``{"class": {...}, "instance": {...}}`` (percent) and per-instance records.
@@ -185,7 +195,7 @@ def evaluate(
     records = []
     for i, cloud in enumerate(tqdm(clouds, desc=f"eval {split}", disable=not progress)):
         index = cloud.position if cloud.position >= 0 else i
-        texts = query_texts(cloud.category, split, queries, seed, index)
+        texts = query_texts(cloud.category, split, queries, seed, index, name_object=name_object)
         flat = [t for group in texts for t in group]
         predictor.set_scene(cloud.points)
         raw = np.asarray(predictor.query(flat), dtype=np.float64)
@@ -283,6 +293,12 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the instruction templates")
     parser.add_argument(
+        "--unnamed",
+        action="store_true",
+        help="ask about 'the object' instead of naming its category, so that the category "
+        "must come from the geometry (unname_object)",
+    )
+    parser.add_argument(
         "--samplings",
         type=int,
         default=1,
@@ -309,9 +325,16 @@ def main(argv: Sequence[str] | None = None) -> dict[str, dict[str, float]]:
     predictor = AffordancePredictor.from_checkpoint(args.checkpoint, samplings=args.samplings)
     clouds = load_clouds(args.data, args.view, max_clouds=args.max_clouds)
     metrics, records = evaluate(
-        predictor, clouds, split=args.split, queries=load_queries(args.queries), seed=args.seed
+        predictor,
+        clouds,
+        split=args.split,
+        queries=load_queries(args.queries),
+        seed=args.seed,
+        name_object=not args.unnamed,
     )
     title = f"{args.split}-set, {args.view} view: {len(clouds)} clouds, {len(records)} instances"
+    if args.unnamed:
+        title += ", the object unnamed"
     print(format_tables(metrics, title))
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)

@@ -178,6 +178,11 @@ def test_open_set_queries_use_the_open_names_only():
     assert query_texts("mug", "open", {"grasp": ["hold the {object}"]}, 0, 0)[0] == ["hold the mug"]
     with pytest.raises(ValueError, match="split"):
         query_texts("mug", "novel", {}, 0, 0)
+    # Unnamed: the same templates, asking about "the object".
+    unnamed = query_texts("mug", "open", {}, seed=0, index=3, name_object=False)
+    for named, other in zip(open_texts, unnamed):
+        assert "mug" in named[0].lower() and "mug" not in other[0].lower()
+        assert other[0] == named[0].replace("mug", "object")
 
 
 def test_queries_file(tmp_path):

@@ -8,6 +8,8 @@ names for evaluation (``vocabulary="open"``), so an open-set query never uses a 
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
 from voxafford_core.data.affordances import AFFORDANCES, CATEGORY_AFFORDANCES, OPENAD_OPEN_NAMES
@@ -21,6 +23,7 @@ __all__ = [
     "make_answer",
     "make_instruction",
     "object_phrase",
+    "unname_object",
 ]
 
 ANSWER_TOKEN = "[SEG]"
@@ -95,6 +98,14 @@ _PART_TEMPLATE_AFFORDANCES = frozenset(
 def object_phrase(category: str) -> str:
     """How an instruction names a category (``"trashcan"`` -> ``"trash can"``)."""
     return _OBJECT_PHRASES.get(category, category)
+
+
+def unname_object(text: str, category: str) -> str:
+    """``text`` asking about "the object" in place of the ``category`` it names ("which part
+    of the mug ..." -> "which part of the object ..."): a query that leaves the category to
+    the geometry, as a robot hears "grasp it by the handle". Unchanged if the name is absent."""
+    pattern = r"\b" + re.escape(object_phrase(category)) + r"\b"
+    return re.sub(pattern, "object", text, count=1, flags=re.IGNORECASE)
 
 
 def affordance_phrase(affordance: str, vocabulary: str = "closed") -> str:

@@ -119,6 +119,11 @@ class StageConfig:
         "tokens start to carry what its fitted prompt misses of its target, from the geometry "
         "they retrieve; opens the gates to 0.5 (otherwise W_j start at zero)",
     )
+    unnamed_fraction: float = param(
+        0.0,
+        description="stage 2: the share of instructions that ask about 'the object' instead of "
+        "naming its category (unname_object), so that the category must come from the geometry",
+    )
     prompt_teacher: str = param(
         "",
         description="stage 2: stage 1's part-prompt file for lambda_align and fit_prompt_head "
@@ -150,6 +155,7 @@ class StageConfig:
         check_choice(owner, "prompt", self.prompt, ("llm", "part_embedding"))
         check_choice(owner, "sampling", self.sampling, SAMPLINGS)
         check_range(owner, "prompt_mean_share", self.prompt_mean_share, 0.0, 0.99)
+        check_range(owner, "unnamed_fraction", self.unnamed_fraction, 0.0, 1.0)
         if self.injection_lr_scale < 0:
             raise ValueError(
                 f"{owner}.injection_lr_scale must be >= 0, got {self.injection_lr_scale}"

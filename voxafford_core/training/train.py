@@ -31,6 +31,7 @@ from tqdm.auto import tqdm
 
 from voxafford_core.config import to_dict
 from voxafford_core.data.affordances import CATEGORY_AFFORDANCES
+from voxafford_core.data.instructions import unname_object
 from voxafford_core.data.shapes import CATEGORIES
 from voxafford_core.point_ops import normalize_unit_sphere, voxelize
 from voxafford_core.training.config import STAGES, StageConfig, TrainConfig, load_config
@@ -385,8 +386,11 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
     score_text = stage == 2 and sc.lambda_ce > 0
     if stage == 1 and sc.lambda_align > 0:
         raise ValueError("stage1.lambda_align must be 0: prompt alignment is a stage-2 loss")
-    if stage == 1 and (sc.fit_prompt_head or sc.fit_fusion):
-        raise ValueError("stage1.fit_prompt_head and fit_fusion must be false: they fit stage 2")
+    if stage == 1 and (sc.fit_prompt_head or sc.fit_fusion or sc.unnamed_fraction):
+        raise ValueError(
+            "stage1.fit_prompt_head, fit_fusion and unnamed_fraction are stage-2 options "
+            "(stage 1 asks for parts by name)"
+        )
     if stage == 2 and sc.fit_fusion:
         if not (sc.fit_prompt_head and sc.prompt_mean_share > 0):
             raise ValueError(
@@ -409,6 +413,8 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
             f"{len(dataset)} items have a target"
         )
 
+    unnamed = stage == 2 and sc.unnamed_fraction > 0
+
     def draw(picked, gen):
         """Points ``(B, num, 3)``, instructions, targets ``(Q, num)``, scene index ``(Q,)``
         and the items drawn."""
@@ -419,8 +425,11 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
             chosen.extend(int(members[int(k)]) for k in order)
             rows = [fetch(int(members[int(k)])) for k in order]
             clouds.append(rows[0][0])
-            for r in rows:
-                instructions.append(r[1])
+            for k, r in zip(order, rows):
+                text = r[1]
+                if unnamed and float(torch.rand((), generator=gen)) < sc.unnamed_fraction:
+                    text = unname_object(text, dataset.samples[int(members[int(k)])].category)
+                instructions.append(text)
                 targets.append(np.asarray(r[2], dtype=np.float32))
                 scene_index.append(j)
         pts, picks = _stack_points(clouds, num, gen, sc.sampling)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -21,6 +23,8 @@ from voxafford_core.data.instructions import (
     as_instruction,
     make_answer,
     make_instruction,
+    object_phrase,
+    unname_object,
 )
 from voxafford_core.data.shapes import CATEGORIES, make_shape
 
@@ -132,3 +136,21 @@ def test_queries_are_put_in_the_training_form() -> None:
             for vocabulary in ("closed", "open"):
                 text = make_instruction(category, affordance, rng, vocabulary=vocabulary)
                 assert as_instruction(text) == text
+
+
+def test_an_unnamed_query_asks_about_the_object() -> None:
+    assert unname_object("Where would you grasp this mug?", "mug") == (
+        "Where would you grasp this object?"
+    )
+    assert unname_object("Grasp the headphones by its headband.", "earphone") == (
+        "Grasp the object by its headband."
+    )
+    # The whole word, once; a text without the name stays as it is.
+    assert unname_object("Pour from the mugs' mug.", "mug") == "Pour from the mugs' object."
+    assert unname_object("Open it.", "door") == "Open it."
+    rng = np.random.default_rng(4)
+    for category in CATEGORIES:
+        for affordance in CATEGORY_AFFORDANCES.get(category, {}):
+            text = unname_object(make_instruction(category, affordance, rng), category)
+            assert not re.search(rf"\b{object_phrase(category)}\b", text.lower()), text
+            assert "object" in text

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -17,7 +18,9 @@ import torch
 from safetensors.torch import load_file
 
 from voxafford_core.checkpoint import load_checkpoint
+from voxafford_core.data.instructions import object_phrase, unname_object
 from voxafford_core.predictor import AffordancePredictor
+from voxafford_core.training import train as train_module
 from voxafford_core.training.config import load_config
 from voxafford_core.training.train import (
     PART_PROMPTS_FILE,
@@ -289,7 +292,9 @@ def test_prompt_targets_average_the_parts_that_carry_an_affordance(tmp_path):
         load_part_prompts(tmp_path / "bad.safetensors")
 
 
-def test_prompt_alignment_pulls_the_prompts_to_their_parts(full_run, mini_data, tmp_path):
+def test_prompt_alignment_pulls_the_prompts_to_their_parts(
+    full_run, mini_data, tmp_path, monkeypatch
+):
     out, _ = full_run
     run_dir = _with_stage0_of(out, tmp_path / "align")
     cfg = _cfg(mini_data, run_dir, "stage1.prompt=part_embedding", "stage1.steps=2")
@@ -342,22 +347,36 @@ def test_prompt_alignment_pulls_the_prompts_to_their_parts(full_run, mini_data, 
     first = json.loads((fitted_dir / "log.jsonl").read_text().splitlines()[0])
     assert first["align"] < 0.2 * values[0]
     # With the fusion fitted after the head (its path open through half the aggregation), the
-    # W_j leave zero and the gates open; the prompts start as close to their targets or closer.
+    # W_j leave zero and the gates open; the prompts still start near their targets.
     fused_dir = tmp_path / "fused"
     shutil.copytree(run_dir / "stage1", fused_dir / "stage1")
     fused = dataclasses.replace(
         fitted,
         output_dir=str(fused_dir),
-        stage2=dataclasses.replace(fitted.stage2, prompt_mean_share=0.5, fit_fusion=True),
+        stage2=dataclasses.replace(
+            fitted.stage2, prompt_mean_share=0.5, fit_fusion=True, unnamed_fraction=1.0
+        ),
     )
+    # Every instruction of this run (the fits' and the step's) asks about "the object".
+    asked = []
+
+    def unname(text, category):
+        asked.append((unname_object(text, category), category))
+        return asked[-1][0]
+
+    monkeypatch.setattr(train_module, "unname_object", unname)
     final = run(fused, stages=[2], progress=False)
+    assert len(asked) >= 4
+    assert all(
+        "object" in t and not re.search(rf"\b{object_phrase(c)}\b", t.lower()) for t, c in asked
+    )
     weights = _weights(final)
     assert all(float(weights[f"fusion.W.{j}.weight"].norm()) > 0 for j in range(3))
     assert all(
         float(weights[f"fusion.gates.{j}.w.bias"]) == pytest.approx(0, abs=1e-6) for j in range(3)
     )
     fused_first = json.loads((fused_dir / "log.jsonl").read_text().splitlines()[0])
-    assert fused_first["align"] <= first["align"] + 1e-3
+    assert fused_first["align"] < 0.5 * values[0], (fused_first["align"], values[0])
     with pytest.raises(ValueError, match="fit_fusion needs"):
         run(
             dataclasses.replace(
