@@ -102,7 +102,10 @@ def main() -> None:
         )
         clouds = load_clouds(tmp, "full")
     gate, shift = fusion_state(model, clouds, args.split)
-    results = {"gate": gate.round(4).tolist(), "token_shift": shift.round(5).tolist()}
+    results = {
+        "gate": [round(float(g), 4) for g in gate],
+        "token_shift": [round(float(x), 5) for x in shift],
+    }
     for mode, name_object in (("named", True), ("unnamed", False)):
         _, on = evaluate(
             predictor, clouds, split=args.split, name_object=name_object, progress=False
@@ -123,14 +126,9 @@ def main() -> None:
             f"| {mode} | {r['on']:.2f} | {r['off']:.2f} | {r['diff']:+.2f} "
             f"| [{r['low']:+.2f}, {r['high']:+.2f}] |"
         )
-    print(
-        json.dumps(
-            {
-                k: v if isinstance(v, list) else {q: round(x, 3) for q, x in v.items()}
-                for k, v in results.items()
-            }
-        )
-    )
+    for mode in ("named", "unnamed"):
+        results[mode] = {k: round(v, 3) for k, v in results[mode].items()}
+    print(json.dumps(results))
 
 
 if __name__ == "__main__":

@@ -34,3 +34,7 @@ stage2:
   lambda_dice: 1.0
   lambda_align: 2.0      # keep each query's prompt near its parts' stage-1 prompt
   pos_weight: 1.0
+  prompt_mean_share: 0.5 # half the fitted prompt starts in the token aggregation, as the mean of
+                         # the enhanced tokens (the same p_aff), so the fusion reaches p_aff from
+                         # step 1; at 0 its gates closed and it changed no mask (docs/results.md)
+  unnamed_fraction: 0.5  # half the instructions ask about "the object" instead of naming it

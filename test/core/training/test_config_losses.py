@@ -21,8 +21,10 @@ def test_shipped_configs_load_and_validate():
     ablation = load_config(CONFIGS / "small_no_fusion.yaml")
     assert full.preset == ablation.preset == "small"
     assert full.use_fusion and not ablation.use_fusion
-    # The ablation gets the same stage-2 budget as the full model, from the same stage 1.
-    assert dataclasses.replace(ablation.stage2, prompt_teacher="") == full.stage2
+    # The ablation gets the same stage-2 budget as the full model, from the same stage 1; only
+    # the fusion's own start (fit_fusion) has nothing to act on without it.
+    assert full.stage2.fit_fusion and not ablation.stage2.fit_fusion
+    assert dataclasses.replace(ablation.stage2, prompt_teacher="", fit_fusion=True) == full.stage2
     assert Path(ablation.stage2.prompt_teacher).parent == Path(full.output_dir) / "stage1"
     assert Path(ablation.init_from) == Path(full.output_dir) / "stage1" / "model"
     assert full.model_overrides()["ablation"] == {"use_fusion": True, "llm_input": "none"}
