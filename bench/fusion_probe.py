@@ -25,7 +25,7 @@ import tempfile
 import numpy as np
 import torch
 
-from voxafford_core.compare import paired_bootstrap
+from voxafford_core.compare import compare, instance_key
 from voxafford_core.data.generate import GeneratorConfig, generate
 from voxafford_core.evaluate import evaluate, load_clouds, query_texts
 from voxafford_core.predictor import AffordancePredictor
@@ -64,17 +64,9 @@ def fusion_state(model, clouds, split: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def paired(on: list[dict], off: list[dict]) -> dict[str, float]:
-    a = np.array([r["iou"] for r in on])
-    b = np.array([r["iou"] for r in off])
-    cloud = np.array([r["shape_id"] for r in on])
-    low, high, _ = paired_bootstrap(a, b, cloud, resamples=10000, seed=0)
-    return {
-        "on": 100.0 * float(a.mean()),
-        "off": 100.0 * float(b.mean()),
-        "diff": 100.0 * float((a - b).mean()),
-        "low": low,
-        "high": high,
-    }
+    """mIoU^i with the fusion on and off, their difference and its 95 % interval."""
+    row = compare(*({instance_key(r): r["iou"] for r in recs} for recs in (on, off)))[-1]
+    return {"on": row.a, "off": row.b, "diff": row.diff, "low": row.low, "high": row.high}
 
 
 def main() -> None:

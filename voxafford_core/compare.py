@@ -27,6 +27,18 @@ import numpy as np
 Key = tuple[str, str, str, str, str]
 
 
+def instance_key(record: dict) -> Key:
+    """What pairs two models' records of one instance: (split, view, shape_id, view_id,
+    affordance)."""
+    return (
+        record["split"],
+        record["view"],
+        record["shape_id"],
+        record.get("view_id", ""),
+        record["affordance"],
+    )
+
+
 def read_records(paths: Sequence[str | Path]) -> dict[Key, float]:
     """{(split, view, shape_id, view_id, affordance): IoU} from ``evaluate --records`` files."""
     out: dict[Key, float] = {}
@@ -36,13 +48,7 @@ def read_records(paths: Sequence[str | Path]) -> dict[Key, float]:
                 continue
             try:
                 rec = json.loads(line)
-                key = (
-                    rec["split"],
-                    rec["view"],
-                    rec["shape_id"],
-                    rec.get("view_id", ""),
-                    rec["affordance"],
-                )
+                key = instance_key(rec)
                 iou = float(rec["iou"])
             except (ValueError, KeyError, TypeError) as exc:
                 raise ValueError(f"{path}:{n}: not an evaluate --records line ({exc})") from exc

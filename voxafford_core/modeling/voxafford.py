@@ -423,9 +423,9 @@ class VoxAfford(nn.Module):
     def fusion_fit_features(
         self, points: torch.Tensor, tokens: torch.Tensor, scene_index: torch.Tensor
     ) -> torch.Tensor:
-        """What the fusion adds to the prompt per unit of ``W_j``, while the prompt is at its
-        reset (:meth:`fit_prompt_head`): ``(share / K) alpha_j g_j`` without the share,
-        ``(Q, K, D)``, for tokens T ``(Q, K, D)`` over ``points (B, N, 3)``."""
+        """``alpha_j g_j / K`` ``(Q, K, D)`` for tokens T ``(Q, K, D)`` over ``points (B, N,
+        3)``: times the aggregation share and W_j, what the fusion adds to the prompt while the
+        prompt is at its reset (:meth:`fit_prompt_head`, :meth:`fit_fusion`)."""
         memory = self.encode_scene(points).memory.select(scene_index.to(points.device))
         retrieved = self.fusion.retrieve(tokens, memory)
         alpha = self.fusion.gate_values(tokens, retrieved)

@@ -300,8 +300,6 @@ def _fit_fusion(cfg, model, accelerator, batches, valid, targets, shape_of, part
     queries, after its fit: the gates open to 0.5 and each query's enhanced tokens start to
     carry what its fitted prompt misses of its target, from the geometry they retrieve
     (:meth:`VoxAfford.fit_fusion`). The ridge is chosen on held-out shapes, as the head's."""
-    from voxafford_core.modeling.voxafford import ridge_regression
-
     dev = accelerator.device
     last = model.token_projection.mlp.layers[-1]
     model.fusion.open_gates()
@@ -317,19 +315,9 @@ def _fit_fusion(cfg, model, accelerator, batches, valid, targets, shape_of, part
     x = torch.cat(fusion_features).cpu()[valid]
     base = torch.cat(means).cpu()[valid]
     residuals = targets.float() - base
-    held = shape_of % 5 == 0
-    table: dict = {}
-    if held.any() and not held.all():
-        goal = part_prompts.normalise(targets[held].float())
-        table["none"] = round(float((part_prompts.normalise(base[held]) - goal).pow(2).mean()), 3)
-        flat = share * x.reshape(len(x), -1)
-        for ridge in RIDGES:
-            weight, _ = ridge_regression(flat[~held], residuals[~held], ridge, intercept=False)
-            fit = base[held] + (flat[held].double() @ weight.T).float()
-            table[ridge] = round(float((part_prompts.normalise(fit) - goal).pow(2).mean()), 3)
-        ridge = min((r for r in table if r != "none"), key=table.get)
-    else:
-        ridge = RIDGES[len(RIDGES) // 2]
+    ridge, table = _choose_ridge(
+        share * x.reshape(len(x), -1), targets, shape_of, part_prompts, base=base, intercept=False
+    )
     relative = model.fit_fusion(x.to(dev), residuals.to(dev), share=share, ridge=ridge)
     accelerator.print(
         f"[stage2] fusion fitted to {len(x)} queries' residuals: held-out alignment (none: "
@@ -338,20 +326,36 @@ def _fit_fusion(cfg, model, accelerator, batches, valid, targets, shape_of, part
     )
 
 
-def _choose_ridge(features, targets, shape_of, part_prompts) -> tuple[float, dict]:
-    """The ridge of RIDGES with the lowest alignment on held-out shapes (a fifth of them)."""
+def _choose_ridge(
+    features, targets, shape_of, part_prompts, *, base=None, intercept=True
+) -> tuple[float, dict]:
+    """The ridge of RIDGES with the lowest alignment on held-out shapes (a fifth of them), for
+    prompts ``base + f W^T (+ b)`` fitted to ``targets`` (``base``: what the fit adds to, 0 by
+    default). With a ``base`` the table also holds ``"none"``, its alignment alone."""
     from voxafford_core.modeling.voxafford import ridge_regression
 
     held = shape_of % 5 == 0
     if held.all() or not held.any():
         return RIDGES[len(RIDGES) // 2], {}
     target_prompts = part_prompts.normalise(targets[held].float())
+
+    def alignment(fit):
+        return round(float((part_prompts.normalise(fit) - target_prompts).pow(2).mean()), 3)
+
     table = {}
+    if base is None:
+        base = torch.zeros_like(targets, dtype=torch.float32)
+    else:
+        base = base.float()
+        table["none"] = alignment(base[held])
+
+    residuals = targets.float() - base
     for ridge in RIDGES:
-        weight, bias = ridge_regression(features[~held], targets[~held], ridge)
-        fit = (features[held].double() @ weight.T + bias).float()
-        table[ridge] = round(float((part_prompts.normalise(fit) - target_prompts).pow(2).mean()), 3)
-    return min(table, key=table.get), table
+        weight, bias = ridge_regression(
+            features[~held], residuals[~held], ridge, intercept=intercept
+        )
+        table[ridge] = alignment(base[held] + (features[held].double() @ weight.T + bias).float())
+    return min((r for r in table if r != "none"), key=table.get), table
 
 
 def _alignment(prompt: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:

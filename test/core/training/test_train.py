@@ -34,6 +34,13 @@ from voxafford_core.training.train import (
 REPO = Path(__file__).resolve().parents[3]
 
 
+def _variant(cfg, out, stage: int, **changes):
+    """``cfg`` writing to ``out``, with ``changes`` to stage ``stage``'s options."""
+    name = f"stage{stage}"
+    stage_cfg = dataclasses.replace(getattr(cfg, name), **changes)
+    return dataclasses.replace(cfg, output_dir=str(out), **{name: stage_cfg})
+
+
 def _cfg(data, out, *extra):
     return load_config(
         None,
@@ -300,15 +307,7 @@ def test_prompt_alignment_pulls_the_prompts_to_their_parts(
     cfg = _cfg(mini_data, run_dir, "stage1.prompt=part_embedding", "stage1.steps=2")
     run(cfg, stages=[1], progress=False)
     with pytest.raises(ValueError, match="stage-2 loss"):
-        run(
-            dataclasses.replace(
-                cfg,
-                output_dir=str(tmp_path / "bad"),
-                stage1=dataclasses.replace(cfg.stage1, lambda_align=1.0),
-            ),
-            stages=[1],
-            progress=False,
-        )
+        run(_variant(cfg, tmp_path / "bad", 1, lambda_align=1.0), stages=[1], progress=False)
     # Only the alignment loss, on the same few items every step, so it must fall as the query
     # path learns their targets.
     align = load_config(
@@ -338,11 +337,7 @@ def test_prompt_alignment_pulls_the_prompts_to_their_parts(
     # queries, more features than queries: close to exact), before any step.
     fitted_dir = tmp_path / "fitted"
     shutil.copytree(run_dir / "stage1", fitted_dir / "stage1")
-    fitted = dataclasses.replace(
-        align,
-        output_dir=str(fitted_dir),
-        stage2=dataclasses.replace(align.stage2, steps=1, lr=1e-12, fit_prompt_head=True),
-    )
+    fitted = _variant(align, fitted_dir, 2, steps=1, lr=1e-12, fit_prompt_head=True)
     run(fitted, stages=[2], progress=False)
     first = json.loads((fitted_dir / "log.jsonl").read_text().splitlines()[0])
     assert first["align"] < 0.2 * values[0]
@@ -350,12 +345,8 @@ def test_prompt_alignment_pulls_the_prompts_to_their_parts(
     # W_j leave zero and the gates open; the prompts still start near their targets.
     fused_dir = tmp_path / "fused"
     shutil.copytree(run_dir / "stage1", fused_dir / "stage1")
-    fused = dataclasses.replace(
-        fitted,
-        output_dir=str(fused_dir),
-        stage2=dataclasses.replace(
-            fitted.stage2, prompt_mean_share=0.5, fit_fusion=True, unnamed_fraction=1.0
-        ),
+    fused = _variant(
+        fitted, fused_dir, 2, prompt_mean_share=0.5, fit_fusion=True, unnamed_fraction=1.0
     )
     # Every instruction of this run (the fits' and the step's) asks about "the object".
     asked = []
@@ -379,11 +370,7 @@ def test_prompt_alignment_pulls_the_prompts_to_their_parts(
     assert fused_first["align"] < 0.5 * values[0], (fused_first["align"], values[0])
     with pytest.raises(ValueError, match="fit_fusion needs"):
         run(
-            dataclasses.replace(
-                fused,
-                output_dir=str(tmp_path / "unfused"),
-                stage2=dataclasses.replace(fused.stage2, prompt_mean_share=0.0),
-            ),
+            _variant(fused, tmp_path / "unfused", 2, prompt_mean_share=0.0),
             stages=[2],
             progress=False,
         )
