@@ -1,26 +1,26 @@
 # The shipped `small` model: SmolLM2-135M-Instruct (all 30 layers, LoRA r=16) + small encoders,
-# sized to train on a shared 2-core CPU in about 70 minutes (stage 0 ~12, stage 1 ~20, stage 2
-# ~36 of which 11 fit the prompt head), about 100 with the shipped run's second stage 1
-# (docs/results.md). Data: python -m voxafford_core.data.generate
-#   --out /tmp/vtrain/data_seed1 --seed 1 --shapes-per-class 20 --val-fraction 0 --views-per-shape 2
+# sized to train on a 2-core CPU in about 70 minutes (stage 0 ~12, stage 1 ~20, stage 2 ~36 of
+# which ~11 fit the prompt head); the shipped model also continues stage 1 for 2500 steps (about
+# 100 minutes in all; README, "Training and evaluation"). Data:
+#   python -m voxafford_core.data.generate --out data/train --seed 1 --shapes-per-class 20 \
+#       --val-fraction 0 --views-per-shape 2
 preset: small
 use_fusion: true
 llm_input: none          # the LLM reads the instruction only: with its side frozen at this budget,
-                         # point tokens through an untrained projector only perturbed <AFF_j>
-                         # (a pan's mask flipped handle/rim with the sampling); geometry reaches
-                         # the tokens through the fusion (docs/results.md, session 7)
+                         # point tokens through an untrained projector only perturb <AFF_j>
+                         # (a pan's mask flips handle/rim with the sampling); geometry reaches
+                         # the tokens through the fusion (docs/results.md); paper: point
 llm_max_layers: 30       # all of them: open-set names land near their training synonyms only in
                          # the last layers (bench/open_vocab_probe.py); 8 halves a step, quarters a query
 num_points: 1024         # the predictor resamples any cloud to this many points (FPS)
-point_backbone_channels: [64, 96, 128]  # f_PB in 3 stages (the preset: 2); with 2, stage 1
-                         # never learned the mug's handle (held-out part IoU 0.00 at 1500 steps;
-                         # at 2500: 0.42 with 2 stages, 0.63 with 3; all parts 0.62 / 0.63)
+point_backbone_channels: [64, 96, 128]  # f_PB in 3 stages (the preset: 2); held-out mug-handle
+                         # part IoU after 2500 stage-1 steps: 0.42 with 2 stages, 0.63 with 3
 model_seed: 0
-data_dir: /tmp/vtrain/data_seed1
-output_dir: /tmp/vtrain/small
+data_dir: data/train      # relative paths are taken from the working directory
+output_dir: runs/small
 seed: 0
 include_partial: true
-mixed_precision: "no"    # bf16 autocast was ~9x slower than fp32 on this CPU (no AVX512-BF16)
+mixed_precision: "no"    # bf16 autocast is ~9x slower than fp32 on a CPU without AVX512-BF16
 log_every: 10
 save_every: 25
 stage0:
@@ -31,10 +31,10 @@ stage0:
   pointbert_batch_size: 16
   pointbert_lr: 0.001
 stage1:                  # part segmentation of f_PB and f_AFD
-  steps: 2500            # 1500 was short: held-out part IoU 0.55, 0.62 at 2500 (2-stage f_PB).
-                         # The shipped model's stage 1 then ran 2500 more steps at lr 5e-4 from
-                         # this one (init_from + stage1.prompt_teacher): held-out part IoU
-                         # 0.634 -> 0.681, open-set mIoU^i 38.5 -> 40.9 (docs/results.md)
+  steps: 2500            # held-out part IoU 0.55 after 1500 steps, 0.62 after 2500 (2-stage f_PB).
+                         # The shipped model continues this stage for 2500 more steps at lr 5e-4
+                         # (init_from + stage1.prompt_teacher): held-out part IoU 0.634 -> 0.681,
+                         # open-set mIoU^i 38.5 -> 40.9 (docs/results.md)
   prompt: part_embedding # a learned prompt per part name (see StageConfig.prompt)
   batch_size: 2          # shapes per step ...
   queries_per_shape: 4   # ... each asked for up to 4 of its parts
@@ -46,14 +46,14 @@ stage1:                  # part segmentation of f_PB and f_AFD
   lambda_dice: 1.0
 stage2:
   steps: 600
-  # The LLM side stays as it is (LoRA at its zero start): on this CPU budget, training it made
+  # The LLM side stays as it is (LoRA at its zero start): on this CPU budget, training it makes
   # every query's <AFF_j> state alike within a few dozen steps (docs/results.md).
   frozen_groups: [lora, aff_tokens, scene_projector]
   fit_prompt_head: true  # least-squares start of the token projection onto stage 1's part prompts
   batch_size: 2
   queries_per_shape: 4   # up to 4 affordances of each shape in one step
   lr: 0.0003             # fusion, f_PB, f_AFD
-  query_lr_scale: 0.1    # token projection and prompt at 3e-5: Adam at 1e-3 undid the fit in 10 steps
+  query_lr_scale: 0.1    # token projection and prompt at 3e-5: Adam at 1e-3 undoes the fit in 20 steps
   warmup_steps: 20
   lambda_ce: 0.0         # no answer text to learn with the LLM side frozen
   lambda_bce: 2.0
@@ -62,6 +62,6 @@ stage2:
   pos_weight: 1.0
   prompt_mean_share: 0.5 # half the fitted prompt starts in the token aggregation, as the mean of
                          # the enhanced tokens (the same p_aff), so the fusion reaches p_aff from
-                         # step 1; at 0 its gates closed and it changed no mask (docs/results.md)
+                         # step 1; at 0 its gates close and it changes no mask (docs/results.md)
   unnamed_fraction: 0.5  # half the instructions ask about "the object" instead of naming it
   fit_fusion: true       # W_j start at a least-squares fit (off zero) and the gates at 0.5
