@@ -1,38 +1,51 @@
-"""Benchmark the ``small`` preset on this machine's CPU (random, untrained weights are fine).
+"""Benchmark the shipped model's inference on this CPU against the floor of its LLM.
 
-Prints a table, then as the last line one JSON object with ``set_scene_ms``, ``query_ms``,
-``query_batch8_ms``, ``peak_rss_mb`` and ``single_pass_vs_generate`` (how many times faster the
-single forward pass over the fixed answer is than token-by-token generation of that answer).
-Goal (issue 3): query < 150 ms median, set_scene < 300 ms, for a 2048-point object on 2 cores.
+Times ``AffordancePredictor`` on the shipped checkpoint (``--checkpoint DIR`` for another,
+``--preset NAME`` for an untrained preset) at several input sizes, with ``--threads`` torch
+threads (2 by default). In the same run, interleaved repeat by repeat so that a loaded machine
+slows every variant alike, it times:
 
-    PYTHONPATH=. python bench/model.py [--preset small] [--points 2048] [--repeats 10]
+- ``query``: one instruction through the LLM (the token cache cleared before each call), the
+  fusion, the decoder and the mapping back, in the precision chosen at load
+  (:mod:`voxafford_core.cpu`, or ``--llm-precision``);
+- ``query_plain``: the same through the Hugging Face modules as trained (LoRA unmerged, float32);
+- ``query_repeat``: an instruction asked before (its affordance tokens come from the cache);
+- ``floor``: a bare chain of the LLM's own linear layers (every layer's q, k, v, o, gate, up,
+  down weights, LoRA left out) over as many tokens as the query has, float32, and bf16 where
+  the CPU multiplies bf16 in hardware;
+- ``set_scene`` and its parts.
+
+Prints a table, then as the last line one JSON object with ``query_ms``, ``set_scene_ms``,
+``query_vs_floor`` (at 2048 points, ``--report-points``), the precision used, every size's
+figures, the CPU model name, the relevant CPU flags and torch's CPU capability. Medians;
+``cpu`` columns are process CPU ms (they show contention when far below threads x wall).
+
+    PYTHONPATH=. python bench/model.py [--checkpoint DIR | --preset small] [--repeats 10]
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import os
+import platform
 import resource
 import statistics
+import sys
 import time
+from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
-from voxafford_core.modeling.language_model import default_answer
+from voxafford_core.cpu import LLM_PRECISIONS, cpu_info
+from voxafford_core.point_ops import nearest_neighbor_map, normalize_unit_sphere, voxelize
 from voxafford_core.predictor import AffordancePredictor
 
-QUERIES = [
-    "grasp the mug by its handle",
-    "where would you pour from",
-    "which part can contain liquid",
-    "lift it",
-    "what can I hold",
-    "support the object",
-    "wrap your hand around it",
-    "push it",
-]
+QUERY = "grasp the mug by its handle"
 
 
 def mug_points(n: int, seed: int = 0) -> np.ndarray:
@@ -55,93 +68,194 @@ def mug_points(n: int, seed: int = 0) -> np.ndarray:
     return np.concatenate([body, handle]).astype(np.float32)
 
 
-CPU_MS: dict[int, list[float]] = {}
+class Timer:
+    """Wall and process-CPU milliseconds of named callables, collected over interleaved rounds."""
 
+    def __init__(self) -> None:
+        self.wall: dict[str, list[float]] = {}
+        self.cpu: dict[str, list[float]] = {}
 
-def timed(fn, repeats: int) -> list[float]:
-    """Wall-clock ms per call; process CPU ms go to ``CPU_MS[id(result)]`` (shows contention)."""
-    out, cpu = [], []
-    for _ in range(repeats):
+    def __call__(self, name: str, fn: Callable[[], object]) -> None:
         t, c = time.perf_counter(), time.process_time()
         fn()
-        out.append((time.perf_counter() - t) * 1000)
-        cpu.append((time.process_time() - c) * 1000)
-    CPU_MS[id(out)] = cpu
-    return out
+        self.wall.setdefault(name, []).append((time.perf_counter() - t) * 1e3)
+        self.cpu.setdefault(name, []).append((time.process_time() - c) * 1e3)
+
+    def med(self, name: str) -> float | None:
+        return statistics.median(self.wall[name]) if name in self.wall else None
+
+    def med_cpu(self, name: str) -> float | None:
+        return statistics.median(self.cpu[name]) if name in self.cpu else None
+
+
+def linear_chain(lm, tokens: int, dtype: torch.dtype) -> Callable[[], None]:
+    """The LLM's base linear layers applied in order to ``(1, tokens, in)`` inputs."""
+    weights = []
+    for layer in lm.backbone.layers:
+        for mod in (
+            layer.self_attn.q_proj,
+            layer.self_attn.k_proj,
+            layer.self_attn.v_proj,
+            layer.self_attn.o_proj,
+            layer.mlp.gate_proj,
+            layer.mlp.up_proj,
+            layer.mlp.down_proj,
+        ):
+            w = getattr(mod, "base_layer", mod).weight.detach()
+            weights.append(w.to(dtype).contiguous())
+    gen = torch.Generator().manual_seed(0)
+    inputs = {
+        w.shape[1]: torch.randn(1, tokens, w.shape[1], generator=gen).to(dtype) for w in weights
+    }
+
+    def run() -> None:
+        for w in weights:
+            F.linear(inputs[w.shape[1]], w)
+
+    return run
+
+
+def scene_parts(pred: AffordancePredictor, pts: np.ndarray) -> dict[str, Callable[[], object]]:
+    """The stages of ``set_scene`` one by one (for the breakdown)."""
+    model = pred.model
+    full = torch.as_tensor(pts, dtype=torch.float32)
+    sampled = pred._resample(full)
+    normed = normalize_unit_sphere(sampled.unsqueeze(0))[0]
+    occ = voxelize(normed * 0.5, model.config.voxel_encoder.resolution)
+    feats = model.voxel_encoder(occ)
+    return {
+        "resample": lambda: pred._resample(full),
+        "nearest_map": lambda: nearest_neighbor_map(full, sampled),
+        "voxel_encoder": lambda: model.voxel_encoder(occ),
+        "fusion_prepare": lambda: model.fusion.prepare(feats, occ),
+        "point_backbone": lambda: model.point_backbone(normed),
+    }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--preset", default="small")
-    ap.add_argument("--points", type=int, default=2048)
+    src = ap.add_mutually_exclusive_group()
+    src.add_argument("--checkpoint", type=Path, default=None, help="checkpoint directory")
+    src.add_argument("--preset", default=None, help="an untrained preset instead")
+    ap.add_argument("--points", type=int, nargs="+", default=[1024, 2048, 3000])
+    ap.add_argument("--report-points", type=int, default=2048)
     ap.add_argument("--repeats", type=int, default=10)
-    ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch default)")
-    ap.add_argument("--llm-layers", type=int, default=0, help="keep only N LLM layers (0: preset)")
+    ap.add_argument("--threads", type=int, default=2, help="torch threads (0: torch default)")
+    ap.add_argument("--llm-precision", choices=LLM_PRECISIONS, default=None)
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
 
     t = time.perf_counter()
-    overrides = {"language_model": {"max_layers": args.llm_layers}} if args.llm_layers else {}
-    pred = AffordancePredictor.from_preset(args.preset, **overrides)
-    build_s = time.perf_counter() - t
-    pts = mug_points(args.points)
-    pred.set_scene(pts)  # warm-up
-    pred.query(QUERIES[0])
-    set_scene = timed(lambda: pred.set_scene(pts), max(3, args.repeats // 2))
-    query = timed(lambda: pred.query(QUERIES[0]), args.repeats)
-    batch8 = timed(lambda: pred.query(QUERIES), max(3, args.repeats // 3))
-
+    if args.preset:
+        pred = AffordancePredictor.from_preset(args.preset, llm_precision=args.llm_precision)
+        source = f"untrained preset {args.preset!r}"
+    else:
+        pred = AffordancePredictor.from_checkpoint(
+            args.checkpoint, llm_precision=args.llm_precision
+        )
+        source = f"checkpoint {args.checkpoint or 'voxafford_core/checkpoints/small (shipped)'}"
+    load_s = time.perf_counter() - t
+    plain = AffordancePredictor(pred.model, llm_precision="plain", token_cache_size=0)
     lm = pred.model.language_model
-    kv = pred._scenes[0][0].prefix_cache
-    answer_ids = lm.encode(default_answer(lm.num_aff_tokens, lm.config.answer_template))
+    info = cpu_info()
+    instruction = "Grasp the mug by its handle."
+    tokens = lm.suffix_batch([instruction], truncate_after_aff=True).ids.shape[1]
+    floors = {"floor_fp32": linear_chain(lm, tokens, torch.float32)}
+    if info.fast_bf16:
+        floors["floor_bf16"] = linear_chain(lm, tokens, torch.bfloat16)
 
-    def force(input_ids: torch.Tensor, scores: torch.Tensor) -> torch.Tensor:
-        # Make the greedy choice the fixed answer, so both modes produce the same tokens.
-        step = input_ids.shape[1] - len(
-            lm.encode(lm.config.query_template.format(query=QUERIES[0]))
-        )
-        forced = torch.full_like(scores, float("-inf"))
-        forced[..., answer_ids[min(step, len(answer_ids) - 1)]] = 0.0
-        return forced
+    def cold_query() -> None:
+        pred._token_cache.clear()
+        pred.query(QUERY)
 
+    timer = Timer()
+    sizes: dict[int, dict[str, float | None]] = {}
     with torch.inference_mode():
-        suffix = lm.suffix_batch([QUERIES[0]], truncate_after_aff=True)
-        single = timed(lambda: lm.forward_cached(kv, suffix), args.repeats)
-        generate = timed(
-            lambda: lm.generate(kv, QUERIES[0], logits_processor=force), max(3, args.repeats // 3)
-        )
+        for n in args.points:
+            pts = mug_points(n)
+            for p in (pred, plain):  # warm-up
+                p.set_scene(pts)
+                p.query(QUERY)
+            for f in floors.values():
+                f()
+            parts = scene_parts(pred, pts)
+            t_n = Timer()
+            for _ in range(args.repeats):
+                for name, f in floors.items():
+                    t_n(name, f)
+                t_n("query", cold_query)
+                t_n("query_plain", lambda: plain.query(QUERY))
+                t_n("query_repeat", lambda: pred.query(QUERY))
+                t_n("query_batch8", lambda: (pred._token_cache.clear(), pred.query([QUERY] * 8)))
+                t_n("set_scene", lambda pts=pts: pred.set_scene(pts))
+                for name, f in parts.items():
+                    t_n(name, f)
+            timer.wall.update({f"{n}:{k}": v for k, v in t_n.wall.items()})
+            timer.cpu.update({f"{n}:{k}": v for k, v in t_n.cpu.items()})
+            row = {k: round(t_n.med(k), 2) for k in t_n.wall}
+            row["query_vs_floor"] = round(t_n.med("query") / t_n.med("floor_fp32"), 2)
+            row["query_plain_vs_floor"] = round(t_n.med("query_plain") / t_n.med("floor_fp32"), 2)
+            row["query_vs_plain"] = round(t_n.med("query") / t_n.med("query_plain"), 3)
+            if "floor_bf16" in t_n.wall:
+                row["query_vs_floor_bf16"] = round(t_n.med("query") / t_n.med("floor_bf16"), 2)
+            sizes[n] = row
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    load = os.getloadavg()
 
-    med = statistics.median
-    rows = [
-        ("set_scene", set_scene),
-        ("query", query),
-        ("query, batch of 8", batch8),
-        ("LLM single pass (answer)", single),
-        ("LLM generate (answer)", generate),
-    ]
-    load = os.getloadavg()[0]
-    model_points = pred.model.config.num_points
-    print(f"VoxAfford '{args.preset}': {args.points} input points, {model_points} model points")
+    print(f"VoxAfford inference, {source}: {pred.model.config.num_points} model points")
+    print(f"CPU {info.model_name}; torch capability {info.torch_capability}; flags ", end="")
+    print(" ".join(sorted(info.flags)) or "-")
     print(
-        f"torch threads {torch.get_num_threads()}, load average {load:.2f}, build {build_s:.1f} s"
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, LLM precision "
+        f"{pred.llm_precision}, query {tokens} tokens, load average {load[0]:.2f} "
+        f"(cores {os.cpu_count()}), load {load_s:.1f} s"
     )
-    print(f"  {'stage':<28} {'median ms':>10} {'min ms':>10} {'CPU ms':>10}")
-    for name, ts in rows:
-        cpu = med(CPU_MS[id(ts)])
-        print(f"  {name:<28} {med(ts):>10.1f} {min(ts):>10.1f} {cpu:>10.1f}")
-    print(f"  {'peak RSS (MB)':<28} {rss:>10.0f}")
+    print(f"  {'points':>6} {'stage':<16} {'median ms':>10} {'min ms':>9} {'cpu ms':>9}")
+    stages = ("query", "query_plain", "query_repeat", "query_batch8", *floors, "set_scene")
+    stages += ("resample", "nearest_map", "voxel_encoder", "fusion_prepare", "point_backbone")
+    for n in args.points:
+        for name in stages:
+            key = f"{n}:{name}"
+            ts = timer.wall[key]
+            print(
+                f"  {n:>6} {name:<16} {statistics.median(ts):>10.1f} {min(ts):>9.1f} "
+                f"{timer.med_cpu(key):>9.1f}"
+            )
+        r = sizes[n]
+        print(
+            f"  {n:>6} ratios: query/floor {r['query_vs_floor']}, plain/floor "
+            f"{r['query_plain_vs_floor']}, query/plain {r['query_vs_plain']}"
+        )
+    print(f"  peak RSS {rss:.0f} MB")
+    report = sizes.get(args.report_points, sizes[args.points[0]])
     print(
         json.dumps(
             {
-                "preset": args.preset,
-                "points": args.points,
-                "set_scene_ms": round(med(set_scene), 2),
-                "query_ms": round(med(query), 2),
-                "query_batch8_ms": round(med(batch8), 2),
+                "source": source,
+                "points": args.report_points if args.report_points in sizes else args.points[0],
+                "llm_precision": pred.llm_precision,
+                "dtype": "bfloat16" if pred.llm_precision == "bfloat16" else "float32",
+                "query_ms": report["query"],
+                "set_scene_ms": report["set_scene"],
+                "query_vs_floor": report["query_vs_floor"],
+                "query_plain_ms": report["query_plain"],
+                "query_plain_vs_floor": report["query_plain_vs_floor"],
+                "query_repeat_ms": report["query_repeat"],
+                "floor_fp32_ms": report["floor_fp32"],
+                "floor_bf16_ms": report.get("floor_bf16"),
+                "query_tokens": tokens,
+                "sizes": {str(k): v for k, v in sizes.items()},
+                "threads": torch.get_num_threads(),
+                "repeats": args.repeats,
+                "load_average": [round(x, 2) for x in load],
+                "cpu_count": os.cpu_count(),
+                **info.as_dict(),
+                "torch": torch.__version__,
+                "python": platform.python_version(),
+                "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+                "command": " ".join([os.path.basename(sys.executable), *sys.argv]),
                 "peak_rss_mb": round(rss, 1),
-                "single_pass_vs_generate": round(med(generate) / med(single), 2),
             }
         )
     )

@@ -9,7 +9,17 @@ object's points:
 - ours: ``PerceptionPipeline.process`` (defaults, 5 mm voxels);
 - naive: numpy -> Open3D clouds, transform, fuse, drop non-finite, crop, 5 mm voxel grid,
   statistical outlier removal (20 neighbours, 2 sigma), RANSAC plane (1000 iterations), points
-  above the plane band, DBSCAN, the cluster nearest the workspace centre.
+  above the plane band, DBSCAN, the cluster nearest the workspace centre. It does more work
+  than ours: float64 copies, RANSAC scored on every voxel, outlier removal on the table too;
+- equal: Open3D doing our work with our parameters (its tensor API, float32): transform and
+  crop each cloud, voxel grid of the same size, RANSAC with the same number of hypotheses
+  scored on the same number of sampled voxels (Open3D refines the winner on the sample's
+  inliers, ours twice on every voxel's), the same outlier rule (fewer than
+  ``outlier_min_neighbors`` other voxels within a voxel diagonal) on the same voxels (those
+  above the table), single-linkage clusters at ``cluster_eps`` (DBSCAN with min_points 1).
+
+Both ratios are printed (``speedup`` over naive, ``speedup_equal`` over equal), with each
+stage side by side: where Open3D is as fast at equal work, it is the one to use.
 
 Prints a table of median / p95 per chain and stage, the agreement of the two object clouds
 (overlap within one voxel, both ways, and the IoU that implies) and each one's precision /
@@ -74,6 +84,73 @@ def naive_open3d(scene, cfg: PerceptionConfig) -> tuple[np.ndarray, dict[str, fl
     best, best_dist = None, np.inf
     for lab in range(labels.max() + 1 if len(labels) else 0):
         members = above[labels == lab]
+        if not cfg.cluster_min_points <= len(members) <= cfg.cluster_max_points:
+            continue
+        dist = np.linalg.norm(members[:, :2].mean(axis=0) - centre)
+        if dist < best_dist:
+            best, best_dist = members, dist
+    lap("select")
+    times["total"] = (time.perf_counter() - start) * 1e3
+    return (best if best is not None else np.zeros((0, 3))), times
+
+
+def equal_open3d(
+    scene, cfg: PerceptionConfig, rng: np.random.Generator
+) -> tuple[np.ndarray, dict[str, float]]:
+    """Open3D (tensor API, float32) with the pipeline's parameters and work; see the module
+    docstring. Returns the target's points ``(K, 3)`` and stage timings."""
+    o3c = o3d.core
+    times: dict[str, float] = {}
+    start = tick = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal tick
+        now = time.perf_counter()
+        times[name] = (now - tick) * 1e3
+        tick = now
+
+    box = o3d.t.geometry.AxisAlignedBoundingBox(
+        o3c.Tensor(np.asarray(cfg.workspace_min, dtype=np.float32)),
+        o3c.Tensor(np.asarray(cfg.workspace_max, dtype=np.float32)),
+    )
+    parts = []
+    for frame, cloud in scene.clouds.items():
+        pcd = o3d.t.geometry.PointCloud(o3c.Tensor(np.ascontiguousarray(cloud, np.float32)))
+        pcd = pcd.transform(o3c.Tensor(scene.calibration.transform(frame).astype(np.float32)))
+        parts.append(pcd.crop(box).point.positions)
+    fused = o3d.t.geometry.PointCloud(o3c.concatenate(parts, axis=0))
+    lap("transform_crop")
+    down = fused.voxel_down_sample(cfg.voxel_size)
+    pts = down.point.positions.numpy()
+    lap("voxelize")
+    sample = down.select_by_index(
+        o3c.Tensor(rng.integers(0, len(pts), size=min(cfg.plane_sample_points, len(pts))))
+    )
+    plane, _ = sample.segment_plane(
+        distance_threshold=cfg.plane_distance_threshold,
+        ransac_n=3,
+        num_iterations=cfg.plane_iterations,
+        probability=1.0,
+    )
+    a, b, c, d = plane.numpy().astype(np.float64)
+    if c < 0:
+        a, b, c, d = -a, -b, -c, -d
+    above_idx = np.flatnonzero(pts @ np.array([a, b, c], np.float32) + d > cfg.table_clearance)
+    lap("plane")
+    above = down.select_by_index(o3c.Tensor(above_idx))
+    if cfg.outlier_min_neighbors > 0 and len(above_idx):
+        # Open3D counts the point itself among its neighbours.
+        above, _ = above.remove_radius_outliers(
+            cfg.outlier_min_neighbors + 1, float(np.sqrt(3.0) * cfg.voxel_size) * 1.0001
+        )
+    lap("outliers")
+    rest = above.point.positions.numpy()
+    labels = above.cluster_dbscan(eps=cfg.cluster_eps, min_points=1).numpy()
+    lap("cluster")
+    centre = np.asarray(cfg.workspace_centre)[:2]
+    best, best_dist = None, np.inf
+    for lab in range(labels.max() + 1 if len(labels) else 0):
+        members = rest[labels == lab]
         if not cfg.cluster_min_points <= len(members) <= cfg.cluster_max_points:
             continue
         dist = np.linalg.norm(members[:, :2].mean(axis=0) - centre)
@@ -192,8 +269,11 @@ def main() -> None:
 
     ours_t: dict[str, list[float]] = {}
     naive_t: dict[str, list[float]] = {}
+    equal_t: dict[str, list[float]] = {}
+    rng = np.random.default_rng(cfg.random_seed)
     result = pipeline.process(scene.clouds)  # warm-up (allocations, caches)
     naive_points, _ = naive_open3d(scene, cfg)
+    equal_points, _ = equal_open3d(scene, cfg, rng)
     for _ in range(args.repeats):
         result = pipeline.process(scene.clouds)
         for k, v in result.timings.items():
@@ -201,6 +281,9 @@ def main() -> None:
         naive_points, t = naive_open3d(scene, cfg)
         for k, v in t.items():
             naive_t.setdefault(k, []).append(v)
+        equal_points, t = equal_open3d(scene, cfg, rng)
+        for k, v in t.items():
+            equal_t.setdefault(k, []).append(v)
     if not result.success:
         raise SystemExit(f"perception failed on the benchmark scene: {result.message}")
 
@@ -209,18 +292,27 @@ def main() -> None:
         f"each), {args.repeats} repeats, interleaved"
     )
     print(f"{'chain':8s} {'stage':16s} {'median ms':>10s} {'p95 ms':>10s}")
-    for name, table in (("ours", ours_t), ("naive", naive_t)):
+    for name, table in (("ours", ours_t), ("equal", equal_t), ("naive", naive_t)):
         for stage, values in table.items():
             med, p95 = stats(values)
             print(f"{name:8s} {stage:16s} {med:10.2f} {p95:10.2f}")
     ours_med, ours_p95 = stats(ours_t["total"])
     naive_med, naive_p95 = stats(naive_t["total"])
+    equal_med, equal_p95 = stats(equal_t["total"])
     speedup = naive_med / ours_med
+    speedup_equal = equal_med / ours_med
+    stage_ratios = {
+        k: round(stats(equal_t[k])[0] / max(stats(ours_t[k])[0], 1e-6), 2)
+        for k in equal_t
+        if k in ours_t and k != "total"
+    }
 
     obj = result.object_points
     a_in_b, b_in_a, iou = overlap(obj, naive_points, cfg.voxel_size)
     p_ours, r_ours = against_truth(obj, scene, cfg)
     p_naive, r_naive = against_truth(naive_points, scene, cfg)
+    p_equal, r_equal = against_truth(equal_points, scene, cfg)
+    _, _, iou_equal = overlap(equal_points, obj, cfg.voxel_size)
     print(
         f"object points: ours {len(obj)}, naive {len(naive_points)}; ours within a voxel of "
         f"naive {a_in_b:.3f}, naive within a voxel of ours {b_in_a:.3f}, IoU {iou:.3f}"
@@ -229,7 +321,15 @@ def main() -> None:
         f"vs ground truth (precision / recall): ours {p_ours:.3f} / {r_ours:.3f}, naive "
         f"{p_naive:.3f} / {r_naive:.3f}"
     )
-    print(f"speedup (median): {speedup:.2f}x")
+    print(
+        f"equal-work Open3D: object points {len(equal_points)}, IoU with ours {iou_equal:.3f}; "
+        f"vs ground truth {p_equal:.3f} / {r_equal:.3f}"
+    )
+    print(f"speedup (median): {speedup:.2f}x over naive, {speedup_equal:.2f}x over equal work")
+    print(
+        "equal-work Open3D / ours by stage: "
+        + ", ".join(f"{k} {v:.2f}x" for k, v in stage_ratios.items())
+    )
     service_ms, server_ms = None, None
     if args.service_repeats > 0:
         service_ms, server_ms, model = service_latency(scene, args.service_repeats)
@@ -245,6 +345,13 @@ def main() -> None:
                 "naive_open3d_ms": round(naive_med, 2),
                 "naive_open3d_p95_ms": round(naive_p95, 2),
                 "speedup": round(speedup, 2),
+                "equal_open3d_ms": round(equal_med, 2),
+                "equal_open3d_p95_ms": round(equal_p95, 2),
+                "speedup_equal": round(speedup_equal, 2),
+                "equal_stage_ratios": stage_ratios,
+                "object_iou_vs_equal": round(iou_equal, 3),
+                "equal_precision": round(p_equal, 3),
+                "equal_recall": round(r_equal, 3),
                 "object_iou_vs_naive": round(iou, 3),
                 "precision": round(p_ours, 3),
                 "recall": round(r_ours, 3),

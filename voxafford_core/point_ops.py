@@ -145,7 +145,8 @@ def occupied_voxel_features(
     """Features and centres of the occupied cells of a grid, padded over the batch.
 
     Args:
-        features: ``(B, C, R, R, R)`` voxel features.
+        features: ``(B, C, R, R, R)`` voxel features (any memory format; channels-last is read
+            without a copy).
         occupancy: ``(B, 1, R0, R0, R0)`` occupancy at a finer (or equal) resolution ``R0``;
             a coarse cell is occupied when any of its fine cells is.
 
@@ -165,8 +166,13 @@ def occupied_voxel_features(
     for b, c in enumerate(cells):
         order[b, : c.numel()] = c
         valid[b, : c.numel()] = True
-    flat = features.reshape(bsz, chans, -1)
-    feats = torch.gather(flat, 2, order.unsqueeze(1).expand(-1, chans, -1)).transpose(1, 2)
+    if chans > 1 and features.is_contiguous(memory_format=torch.channels_last_3d):
+        # Channels-last: each cell's features are one contiguous row of this free view.
+        rows = features.permute(0, 2, 3, 4, 1).reshape(bsz, -1, chans)
+        feats = torch.gather(rows, 1, order.unsqueeze(-1).expand(-1, -1, chans))
+    else:
+        flat = features.reshape(bsz, chans, -1)
+        feats = torch.gather(flat, 2, order.unsqueeze(1).expand(-1, chans, -1)).transpose(1, 2)
     i = order // (res * res)
     j = (order // res) % res
     k = order % res

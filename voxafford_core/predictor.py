@@ -5,6 +5,15 @@ count, normalisation, voxelisation, voxel features, point features, point tokens
 key/value cache over the prompt prefix. ``query`` then runs the LLM over the query's own few
 tokens, the fusion, propagation and decoder, and maps the scores back to the original points.
 
+The LLM runs on a fused inference copy of its decoder (:class:`FusedDecoder`: LoRA merged,
+fused projections) in the precision chosen at load from what the CPU offers
+(:mod:`voxafford_core.cpu`: bf16 where it runs in hardware, float32 elsewhere; ``llm_precision``
+or ``$VOXAFFORD_LLM_PRECISION`` force one, ``'plain'`` the Hugging Face modules as trained). When
+the LLM reads no scene tokens (the shipped model), its prompt prefix is cached once per model,
+not per scene, and the affordance tokens of recent instructions are kept
+(``token_cache_size``): they are the same over every scene, so a repeated instruction costs only
+the decoder. Both caches follow the weights: a change to them is noticed at the next call.
+
 With ``samplings=K > 1`` the scene is encoded K times, farthest-point sampling starting at K
 points spread over the input, and ``query`` averages the K score maps, at K times the cost of
 the scene encoding and the decoder (and of the LLM when it reads scene tokens). It steadies a
@@ -15,6 +24,7 @@ changes with the sampling could move a pan's grasp mask from its handle to its r
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -22,13 +32,21 @@ import numpy as np
 import torch
 
 from voxafford_core import DEFAULT_CHECKPOINT
+from voxafford_core.cpu import resolve_llm_precision
 from voxafford_core.data.instructions import as_instruction
+from voxafford_core.modeling.language_model import FusedDecoder
 from voxafford_core.modeling.voxafford import SceneEncoding, VoxAfford
 from voxafford_core.point_ops import farthest_point_sample, nearest_neighbor_map
 
 
 class AffordancePredictor:
-    """``AffordancePredictor(model, device='cpu', dtype=torch.float32, samplings=1)``."""
+    """``AffordancePredictor(model, device='cpu', dtype=torch.float32, samplings=1,
+    llm_precision=None, token_cache_size=256)``.
+
+    ``llm_precision``: one of :data:`voxafford_core.cpu.LLM_PRECISIONS`; ``None`` reads
+    ``$VOXAFFORD_LLM_PRECISION`` (default ``'auto'``). The precision in use is
+    :attr:`llm_precision` (``'plain'`` where the fused decoder does not support the LLM).
+    """
 
     def __init__(
         self,
@@ -37,13 +55,29 @@ class AffordancePredictor:
         device: str | torch.device = "cpu",
         dtype: torch.dtype = torch.float32,
         samplings: int = 1,
+        llm_precision: str | None = None,
+        token_cache_size: int = 256,
     ) -> None:
         self.device = torch.device(device)
         self.dtype = dtype
         self.samplings = samplings
         self.model = model.to(device=self.device, dtype=dtype).eval()
+        precision = resolve_llm_precision(llm_precision)
+        if precision != "plain" and FusedDecoder.unsupported_reason(self.model.language_model):
+            precision = "plain"
+        self.llm_precision = precision
+        if isinstance(token_cache_size, bool) or not isinstance(token_cache_size, int):
+            raise ValueError(f"token_cache_size must be an integer >= 0, got {token_cache_size!r}")
+        if token_cache_size < 0:
+            raise ValueError(f"token_cache_size must be an integer >= 0, got {token_cache_size}")
+        self.token_cache_size = token_cache_size
         # One (encoding, back index) per sampling of the current scene.
         self._scenes: list[tuple[SceneEncoding, torch.Tensor]] = []
+        # Built lazily and rebuilt when the weights change (see _sync).
+        self._fingerprint: tuple | None = None
+        self._fused: FusedDecoder | None = None
+        self._shared_prefix: list[tuple[torch.Tensor, torch.Tensor]] | None = None
+        self._token_cache: OrderedDict[str, torch.Tensor] = OrderedDict()
 
     # ----------------------------------------------------------------------------- constructors
     @classmethod
@@ -54,6 +88,8 @@ class AffordancePredictor:
         device: str | torch.device = "cpu",
         dtype: torch.dtype = torch.float32,
         samplings: int = 1,
+        llm_precision: str | None = None,
+        token_cache_size: int = 256,
     ) -> AffordancePredictor:
         """Load a checkpoint directory; ``None``: ``voxafford_core/checkpoints/small``."""
         from voxafford_core.checkpoint import load_checkpoint
@@ -64,7 +100,14 @@ class AffordancePredictor:
                 f"no VoxAfford checkpoint at {path} (expected config.json and model.safetensors); "
                 "train one or pass the path of an existing checkpoint directory"
             )
-        return cls(load_checkpoint(path), device=device, dtype=dtype, samplings=samplings)
+        return cls(
+            load_checkpoint(path),
+            device=device,
+            dtype=dtype,
+            samplings=samplings,
+            llm_precision=llm_precision,
+            token_cache_size=token_cache_size,
+        )
 
     @classmethod
     def from_preset(
@@ -75,13 +118,22 @@ class AffordancePredictor:
         device: str | torch.device = "cpu",
         dtype: torch.dtype = torch.float32,
         samplings: int = 1,
+        llm_precision: str | None = None,
+        token_cache_size: int = 256,
         **overrides,
     ) -> AffordancePredictor:
         """An untrained model of a preset (random parts seeded with ``seed``)."""
         from voxafford_core.build import build_voxafford
 
         model = build_voxafford(preset, seed=seed, **overrides)
-        return cls(model, device=device, dtype=dtype, samplings=samplings)
+        return cls(
+            model,
+            device=device,
+            dtype=dtype,
+            samplings=samplings,
+            llm_precision=llm_precision,
+            token_cache_size=token_cache_size,
+        )
 
     @property
     def samplings(self) -> int:
@@ -114,17 +166,88 @@ class AffordancePredictor:
             )
         scenes = []
         with torch.inference_mode():
+            self._sync()
             full = torch.as_tensor(pts, dtype=torch.float32, device=self.device)
             # A cloud of at most num_points points has one sampling only: itself (padded).
             count = self.samplings if full.shape[0] > self.model.config.num_points else 1
             for k in range(count):
                 sampled = self._resample(full, k, count)
-                scene = self.model.encode_scene(
-                    sampled.unsqueeze(0).to(self.dtype), cache_prefix=True
-                )
+                scene = self.model.encode_scene(sampled.unsqueeze(0).to(self.dtype))
+                self._attach_prefix(scene)
                 # Map every input point to its nearest sampled point; scores come from there.
                 scenes.append((scene, nearest_neighbor_map(full, sampled)))
         self._scenes = scenes
+
+    # ----------------------------------------------------------------------------- LLM state
+    def _sync(self) -> bool:
+        """Rebuild the fused decoder and drop the caches when the LLM-side weights changed
+        (in place or replaced) since they were built; returns whether they had."""
+        parts = (self.model.language_model, self.model.token_projection)
+        fingerprint = tuple(
+            (t.data_ptr(), _version(t), t.dtype)
+            for m in parts
+            for t in (*m.parameters(), *m.buffers())
+        )
+        if fingerprint == self._fingerprint:
+            return False
+        self._fingerprint = fingerprint
+        self._shared_prefix = None
+        self._token_cache.clear()
+        self._fused = None
+        if self.llm_precision != "plain":
+            self._fused = FusedDecoder(self.model.language_model, self.llm_precision).to(
+                self.device
+            )
+        return True
+
+    def _attach_prefix(self, scene: SceneEncoding) -> None:
+        """Set ``scene.prefix_cache``: the shared one when the LLM reads no scene tokens,
+        else this scene's own."""
+        if not self.model.tokens_depend_on_scene:
+            scene.prefix_cache = self._prefix_cache(scene.prefix)
+        elif self._fused is not None:
+            scene.prefix_cache = self._fused(scene.prefix.float(), None, return_cache=True)[1]
+        else:
+            scene.prefix_cache = self.model.language_model.cache_prefix(scene.prefix)
+
+    def _prefix_cache(self, prefix: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """The per-layer keys/values of the scene-free prompt prefix ``(1, P, H)``, computed
+        once per model (the LLM reads no scene tokens, so every scene has this prefix)."""
+        if self._shared_prefix is None:
+            if self._fused is not None:
+                self._shared_prefix = self._fused(prefix.float(), None, return_cache=True)[1]
+            else:
+                self._shared_prefix = self.model.language_model.cache_prefix(prefix)
+        return self._shared_prefix
+
+    def _run_llm(self, scene: SceneEncoding, instructions: list[str]) -> torch.Tensor:
+        """One LLM pass: the affordance tokens T ``(Q, K, D)`` of ``instructions`` over
+        ``scene`` (whose ``prefix_cache`` is set)."""
+        if self._fused is None:
+            return self.model.instruction_tokens(scene, instructions)
+        lm = self.model.language_model
+        suffix = lm.suffix_batch(instructions, truncate_after_aff=True, device=self.device)
+        hidden, _ = self._fused(lm.embed(suffix.ids).float(), scene.prefix_cache)
+        states = lm.gather_aff(hidden, suffix.aff_positions)
+        return self.model.token_projection(states.to(self.model.decoder.mask_token.weight.dtype))
+
+    def _tokens(self, scene: SceneEncoding, instructions: list[str]) -> torch.Tensor:
+        """:meth:`_run_llm` through the per-instruction cache where tokens do not depend on
+        the scene: only the instructions not seen recently go through the LLM, in one batch."""
+        if self.model.tokens_depend_on_scene or self.token_cache_size == 0:
+            return self._run_llm(scene, instructions)
+        cache = self._token_cache
+        missing = list(dict.fromkeys(t for t in instructions if t not in cache))
+        if missing:
+            for text, row in zip(missing, self._run_llm(scene, missing)):
+                cache[text] = row
+        rows = []
+        for text in instructions:
+            cache.move_to_end(text)
+            rows.append(cache[text])
+        while len(cache) > self.token_cache_size:
+            cache.popitem(last=False)
+        return torch.stack(rows)
 
     def _resample(self, pts: torch.Tensor, k: int = 0, count: int = 1) -> torch.Tensor:
         """Sampling ``k`` of ``count``: FPS from the point ``k / count`` of the way through."""
@@ -165,12 +288,25 @@ class AffordancePredictor:
         instructions = [as_instruction(t) for t in texts]
         total, tokens = None, None
         with torch.inference_mode():
+            if self._sync():
+                # The LLM changed since set_scene: its prefix keys/values are stale.
+                for scene, _ in self._scenes:
+                    self._attach_prefix(scene)
             for scene, back_index in self._scenes:
                 # Without scene tokens in the LLM, one LLM pass serves every sampling.
                 if tokens is None or self.model.tokens_depend_on_scene:
-                    tokens = self.model.instruction_tokens(scene, instructions)
+                    tokens = self._tokens(scene, instructions)
                 logits, _ = self.model.decode_tokens(scene, tokens)
                 scores = torch.sigmoid(logits.float())[:, back_index]
                 total = scores if total is None else total + scores
         out = (total / len(self._scenes)).cpu().numpy().astype(np.float32)
         return out[0] if single else out
+
+
+def _version(t: torch.Tensor) -> int:
+    """The in-place modification counter of ``t`` (-1 for inference tensors, which have none
+    and cannot be modified in place outside inference mode)."""
+    try:
+        return int(t._version)
+    except RuntimeError:
+        return -1

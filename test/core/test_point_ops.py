@@ -73,6 +73,20 @@ def test_occupied_voxel_features_gathers_occupied_cells():
         assert torch.equal(f[0, row], feats[0, :, i, j, k])
 
 
+def test_occupied_voxel_features_read_channels_last_grids_exactly():
+    gen = torch.Generator().manual_seed(0)
+    pts = torch.rand(2, 300, 3, generator=gen) - 0.5
+    occ = voxelize(pts, 64)
+    for res in (64, 32, 16):
+        feats = torch.randn(2, 8, res, res, res, generator=gen)
+        last = feats.contiguous(memory_format=torch.channels_last_3d)
+        assert not last.is_contiguous()
+        got, ref = occupied_voxel_features(last, occ), occupied_voxel_features(feats, occ)
+        for a, b in zip(got, ref):
+            assert torch.equal(a, b)
+        assert got[0].shape[1] > 100
+
+
 def test_sample_voxel_features_at_cell_centres_is_exact():
     feats = torch.randn(1, 3, 8, 8, 8)
     ijk = torch.tensor([[1, 2, 3], [7, 0, 5]])

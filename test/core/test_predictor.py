@@ -12,7 +12,7 @@ from voxafford_core.predictor import AffordancePredictor
 
 @pytest.fixture(scope="module")
 def predictor():
-    pred = AffordancePredictor.from_preset("tiny", seed=0)
+    pred = AffordancePredictor.from_preset("tiny", seed=0, llm_precision="float32")
     gen = torch.Generator().manual_seed(2)
     with torch.no_grad():
         for name, p in pred.model.named_parameters():
@@ -140,15 +140,17 @@ def test_samplings_average_the_score_maps_of_spread_fps_starts(predictor):
 
 @pytest.mark.parametrize("llm_input", ["point", "none"])
 def test_samplings_run_the_llm_once_when_it_reads_no_scene(llm_input, monkeypatch):
-    pred = AffordancePredictor.from_preset("tiny", seed=0, ablation={"llm_input": llm_input})
+    pred = AffordancePredictor.from_preset(
+        "tiny", seed=0, ablation={"llm_input": llm_input}, llm_precision="float32"
+    )
     pts = _cloud(900, seed=6)
     pred.set_scene(pts)
     single = pred.query(["grasp", "lift"])
-    ensemble = AffordancePredictor(pred.model, samplings=3)
+    ensemble = AffordancePredictor(pred.model, samplings=3, llm_precision="float32")
     ensemble.set_scene(pts)
     calls = []
-    real = pred.model.affordance_tokens
-    monkeypatch.setattr(pred.model, "affordance_tokens", lambda *a: calls.append(1) or real(*a))
+    real = ensemble._run_llm
+    monkeypatch.setattr(ensemble, "_run_llm", lambda *a: calls.append(1) or real(*a))
     got = ensemble.query(["grasp", "lift"])
     assert len(calls) == (3 if llm_input == "point" else 1)
     assert got.shape == single.shape and np.isfinite(got).all()
@@ -165,3 +167,125 @@ def test_samplings_run_the_llm_once_when_it_reads_no_scene(llm_input, monkeypatc
 def test_samplings_must_be_a_positive_integer(predictor, bad):
     with pytest.raises(ValueError, match="samplings"):
         AffordancePredictor(predictor.model, samplings=bad)
+
+
+# ------------------------------------------------------------------------ fast inference paths
+def _perturbed(llm_input: str = "none", precision: str = "float32") -> AffordancePredictor:
+    pred = AffordancePredictor.from_preset(
+        "tiny", seed=0, ablation={"llm_input": llm_input}, llm_precision=precision
+    )
+    gen = torch.Generator().manual_seed(3)
+    with torch.no_grad():
+        for name, p in pred.model.named_parameters():
+            if name.startswith(("fusion.W.", "injection.f_zero.")) or "lora_B" in name:
+                p.copy_(0.3 * torch.randn(p.shape, generator=gen))
+    return pred
+
+
+@pytest.mark.parametrize("llm_input", ["none", "point"])
+def test_fused_llm_gives_the_plain_scores(llm_input):
+    fast = _perturbed(llm_input)
+    plain = AffordancePredictor(fast.model, llm_precision="plain", token_cache_size=0)
+    assert fast.llm_precision == "float32" and plain.llm_precision == "plain"
+    pts = _cloud(700, seed=8)
+    texts = ["grasp", "pour the water out of it", "lift"]
+    fast.set_scene(pts)
+    plain.set_scene(pts)
+    got, ref = fast.query(texts), plain.query(texts)
+    assert fast._fused is not None and plain._fused is None
+    np.testing.assert_allclose(got, ref, atol=2e-5)
+    assert np.abs(got[0] - got[1]).max() > 1e-4  # the queries' masks differ beyond the tolerance
+
+
+def test_bfloat16_llm_scores_stay_near_the_float32_ones():
+    fast = _perturbed(precision="bfloat16")
+    ref = AffordancePredictor(fast.model, llm_precision="float32")
+    pts = _cloud(500, seed=9)
+    fast.set_scene(pts)
+    ref.set_scene(pts)
+    got, want = fast.query(["grasp", "lift"]), ref.query(["grasp", "lift"])
+    assert fast._fused.dtype == torch.bfloat16
+    assert 0 < np.abs(got - want).max() < 0.05
+
+
+def test_prefix_cache_is_computed_once_per_model_when_the_llm_reads_no_scene():
+    for llm_input, shared in (("none", True), ("point", False)):
+        pred = _perturbed(llm_input)
+        pred.set_scene(_cloud(300, seed=1))
+        first = pred._scenes[0][0].prefix_cache
+        pred.set_scene(_cloud(300, seed=2))
+        assert (pred._scenes[0][0].prefix_cache is first) == shared
+
+
+def test_token_cache_serves_repeated_instructions_exactly(monkeypatch):
+    pred = _perturbed()
+    pred.set_scene(_cloud(400, seed=5))
+    calls = []
+    real = pred._run_llm
+    monkeypatch.setattr(pred, "_run_llm", lambda s, t: calls.append(list(t)) or real(s, t))
+    first = pred.query(["grasp", "lift"])
+    again = pred.query(["lift", "grasp", "lift", "pour it"])
+    assert calls == [["Grasp.", "Lift."], ["Pour it."]]  # only the new instruction ran
+    # The cached tokens are the ones computed before (only the decoder's batch size differs).
+    np.testing.assert_allclose(again[1], first[0], atol=1e-6)
+    np.testing.assert_allclose(again[0], first[1], atol=1e-6)
+    uncached = AffordancePredictor(pred.model, llm_precision="float32", token_cache_size=0)
+    uncached.set_scene(_cloud(400, seed=5))
+    np.testing.assert_allclose(again, uncached.query(["lift", "grasp", "lift", "pour it"]), 2e-5)
+
+
+def test_caches_follow_a_change_of_the_llm_weights():
+    pred = _perturbed()
+    pts = _cloud(400, seed=5)
+    pred.set_scene(pts)
+    before = pred.query("grasp")
+    with torch.no_grad():
+        for name, p in pred.model.language_model.named_parameters():
+            if "lora_B" in name:
+                p.mul_(-1.0)
+    after = pred.query("grasp")  # no new set_scene: the prefix is refreshed, the cache dropped
+    fresh = AffordancePredictor(pred.model, llm_precision="plain", token_cache_size=0)
+    fresh.set_scene(pts)
+    assert not np.allclose(after, before, atol=1e-4)
+    np.testing.assert_allclose(after, fresh.query("grasp"), atol=2e-5)
+
+
+def test_llm_precision_comes_from_the_argument_or_the_environment(monkeypatch):
+    model = AffordancePredictor.from_preset("tiny", llm_precision="plain").model
+    monkeypatch.setenv("VOXAFFORD_LLM_PRECISION", "plain")
+    assert AffordancePredictor(model).llm_precision == "plain"
+    assert AffordancePredictor(model, llm_precision="float32").llm_precision == "float32"
+    monkeypatch.setenv("VOXAFFORD_LLM_PRECISION", "fp8")
+    with pytest.raises(ValueError, match="VOXAFFORD_LLM_PRECISION"):
+        AffordancePredictor(model)
+    monkeypatch.delenv("VOXAFFORD_LLM_PRECISION")
+    assert AffordancePredictor(model).llm_precision in ("float32", "bfloat16")
+    with pytest.raises(ValueError, match="llm_precision"):
+        AffordancePredictor(model, llm_precision="half")
+    with pytest.raises(ValueError, match="token_cache_size"):
+        AffordancePredictor(model, token_cache_size=-1)
+
+
+CPUINFO = """processor\t: 0
+vendor_id\t: GenuineIntel
+model name\t: Intel(R) Xeon(R) Platinum 8480+
+flags\t\t: fpu sse2 avx2 fma avx512f avx512_bf16 amx_bf16 amx_tile amx_int8 avx512_vnni
+
+processor\t: 1
+model name\t: other
+"""
+
+
+def test_cpu_detection_picks_bf16_only_where_it_runs_in_hardware():
+    from voxafford_core.cpu import CpuInfo, choose_llm_precision, cpu_info, parse_cpuinfo
+
+    name, flags = parse_cpuinfo(CPUINFO)
+    assert name == "Intel(R) Xeon(R) Platinum 8480+"
+    assert {"amx_bf16", "avx512_bf16", "amx_int8", "avx2"} <= flags and "fpu" not in flags
+    amx = CpuInfo(name, flags, "AVX512")
+    assert amx.fast_bf16 and choose_llm_precision(amx) == "bfloat16"
+    # The instructions without torch kernels that use them, or neither: float32.
+    assert choose_llm_precision(CpuInfo(name, flags, "AVX2")) == "float32"
+    assert choose_llm_precision(CpuInfo("AMD EPYC", frozenset({"avx2"}), "AVX512")) == "float32"
+    here = cpu_info()
+    assert here.torch_capability and set(here.as_dict()) >= {"cpu", "amx_bf16", "avx512_bf16"}

@@ -322,3 +322,172 @@ def _truncate_layers(causal_lm: nn.Module, keep: int) -> None:
     cfg.num_hidden_layers = keep
     if isinstance(getattr(cfg, "layer_types", None), list):
         cfg.layer_types = cfg.layer_types[:keep]
+
+
+# --------------------------------------------------------------------------------- inference
+def _merged_weight(module: nn.Module) -> torch.Tensor:
+    """The effective ``(out, in)`` weight of a linear layer, with any active LoRA merged."""
+    base = getattr(module, "base_layer", None)
+    if base is None:
+        if getattr(module, "bias", None) is not None:
+            raise ValueError(f"{type(module).__name__} has a bias; the fused decoder expects none")
+        return module.weight.detach().float().clone()
+    if getattr(base, "bias", None) is not None:
+        raise ValueError("LoRA base layer has a bias; the fused decoder expects none")
+    if any(getattr(module, "use_dora", {}).values()):
+        raise ValueError("DoRA adapters are not supported by the fused decoder")
+    weight = base.weight.detach().float().clone()
+    if not getattr(module, "merged", False):
+        for name in module.active_adapters:
+            if name in module.lora_A:
+                weight += module.get_delta_weight(name).detach().float()
+    return weight
+
+
+def _linear(weight: torch.Tensor) -> nn.Linear:
+    out = nn.Linear(weight.shape[1], weight.shape[0], bias=False)
+    out.weight = nn.Parameter(weight, requires_grad=False)
+    return out
+
+
+class _FusedLayer(nn.Module):
+    def __init__(self, layer: nn.Module) -> None:
+        super().__init__()
+        attn, mlp = layer.self_attn, layer.mlp
+        self.qkv = _linear(
+            torch.cat([_merged_weight(getattr(attn, n)) for n in ("q_proj", "k_proj", "v_proj")])
+        )
+        self.o = _linear(_merged_weight(attn.o_proj))
+        self.gate_up = _linear(
+            torch.cat([_merged_weight(mlp.gate_proj), _merged_weight(mlp.up_proj)])
+        )
+        self.down = _linear(_merged_weight(mlp.down_proj))
+        self.register_buffer("norm_in", layer.input_layernorm.weight.detach().float().clone())
+        self.register_buffer(
+            "norm_post", layer.post_attention_layernorm.weight.detach().float().clone()
+        )
+
+
+class FusedDecoder(nn.Module):
+    """An inference-only copy of a Llama decoder stack: LoRA merged into the base weights,
+    q/k/v and gate/up fused into one matrix product each, no cache objects or mask building.
+
+    ``precision``: ``'float32'`` or ``'bfloat16'`` (linear layers and activations in bf16, norms
+    in float32 as in Hugging Face). It computes what :meth:`AffordanceLanguageModel.forward_cached`
+    computes, to rounding (float32) or to bf16's error; a copy, so later changes to the language
+    model's weights do not reach it. :meth:`unsupported_reason` says whether it can stand in.
+
+    Dynamic int8 quantisation of these layers (``torch.ao.quantization.quantize_dynamic``,
+    per-tensor activation scales) was measured and left out: on the shipped model it changed
+    half of the mask points, the activations' outlier channels leaving the other channels a
+    few int8 steps.
+    """
+
+    def __init__(self, lm: AffordanceLanguageModel, precision: str = "float32") -> None:
+        super().__init__()
+        problem = self.unsupported_reason(lm)
+        if problem:
+            raise ValueError(f"the fused decoder cannot run this language model: {problem}")
+        if precision not in ("float32", "bfloat16"):
+            raise ValueError(f"precision must be float32 or bfloat16, got {precision!r}")
+        base = lm.llm.get_base_model()
+        cfg = base.config
+        decoder = base.get_decoder()
+        self.precision = precision
+        self.dtype = torch.bfloat16 if precision == "bfloat16" else torch.float32
+        self.num_heads = cfg.num_attention_heads
+        self.num_kv_heads = cfg.num_key_value_heads
+        self.head_dim = getattr(cfg, "head_dim", None) or cfg.hidden_size // cfg.num_attention_heads
+        self.eps = float(cfg.rms_norm_eps)
+        self.layers = nn.ModuleList(
+            _FusedLayer(layer) for layer in decoder.layers[: cfg.num_hidden_layers]
+        )
+        self.register_buffer("norm_out", decoder.norm.weight.detach().float().clone())
+        rotary = decoder.rotary_emb
+        self.register_buffer("inv_freq", rotary.inv_freq.detach().float().clone())
+        self.rope_scale = float(rotary.attention_scaling)
+        self.eval()
+        if precision == "bfloat16":
+            for layer in self.layers:
+                for lin in (layer.qkv, layer.o, layer.gate_up, layer.down):
+                    lin.to(torch.bfloat16)
+
+    @staticmethod
+    def unsupported_reason(lm: AffordanceLanguageModel) -> str:
+        """Why the fused decoder cannot stand in for ``lm`` (``''``: it can)."""
+        try:
+            base = lm.llm.get_base_model()
+            cfg = base.config
+            decoder = base.get_decoder()
+        except AttributeError as err:
+            return f"not a Hugging Face causal LM ({err})"
+        if getattr(cfg, "model_type", "") != "llama":
+            return f"model type {getattr(cfg, 'model_type', '?')!r} (only llama)"
+        if getattr(cfg, "attention_bias", False) or getattr(cfg, "mlp_bias", False):
+            return "biased attention or MLP projections"
+        if getattr(cfg, "hidden_act", "silu") != "silu":
+            return f"activation {cfg.hidden_act!r}"
+        rope = getattr(cfg, "rope_parameters", None) or {}
+        if rope.get("rope_type", "default") != "default":
+            return f"rope type {rope.get('rope_type')!r}"
+        if not hasattr(decoder, "rotary_emb") or not hasattr(decoder, "norm"):
+            return "no rotary embedding or final norm on the decoder"
+        return ""
+
+    def _norm(self, x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+        h = x.float()
+        h = h * torch.rsqrt(h.pow(2).mean(-1, keepdim=True) + self.eps)
+        return weight * h.to(x.dtype) if x.dtype == torch.float32 else (weight * h).to(x.dtype)
+
+    def forward(
+        self,
+        embeds: torch.Tensor,
+        past: list[tuple[torch.Tensor, torch.Tensor]] | None = None,
+        *,
+        return_cache: bool = False,
+    ) -> tuple[torch.Tensor, list[tuple[torch.Tensor, torch.Tensor]] | None]:
+        """Causal pass over ``embeds (Q, L, H)`` after ``past`` (per layer ``(keys, values)``,
+        ``(1 or Q, kv_heads, P, head_dim)``, rotated; ``None``: no prefix).
+
+        Returns the final-norm hidden states ``(Q, L, H)`` (float32) and, with
+        ``return_cache``, the per-layer keys/values of ``past`` plus these positions. Rows may be
+        right-padded: causal attention keeps padding out of every real position.
+        """
+        q_len, length = embeds.shape[0], embeds.shape[1]
+        p = 0 if past is None else past[0][0].shape[-2]
+        nh, nkv, hd = self.num_heads, self.num_kv_heads, self.head_dim
+        pos = torch.arange(p, p + length, device=embeds.device, dtype=torch.float32)
+        freqs = pos[:, None] * self.inv_freq[None, :]
+        emb = torch.cat([freqs, freqs], dim=-1)
+        cos = (emb.cos() * self.rope_scale).to(self.dtype)
+        sin = (emb.sin() * self.rope_scale).to(self.dtype)
+        keys = torch.arange(p + length, device=embeds.device)
+        mask = keys[None, :] <= (keys[p:, None])  # (L, P + L): key j visible from query i
+        x = embeds.to(self.dtype)
+        half = hd // 2
+        cache: list[tuple[torch.Tensor, torch.Tensor]] = []
+
+        def rope(t: torch.Tensor) -> torch.Tensor:
+            rot = torch.cat([-t[..., half:], t[..., :half]], dim=-1)
+            return t * cos + rot * sin
+
+        for i, layer in enumerate(self.layers):
+            h = self._norm(x, layer.norm_in)
+            q, k, v = layer.qkv(h).split([nh * hd, nkv * hd, nkv * hd], dim=-1)
+            q = rope(q.view(q_len, length, nh, hd).transpose(1, 2))
+            k = rope(k.view(q_len, length, nkv, hd).transpose(1, 2))
+            v = v.view(q_len, length, nkv, hd).transpose(1, 2)
+            if past is not None:
+                pk, pv = past[i]
+                k = torch.cat([pk.to(k.dtype).expand(q_len, -1, -1, -1), k], dim=2)
+                v = torch.cat([pv.to(v.dtype).expand(q_len, -1, -1, -1), v], dim=2)
+            if return_cache:
+                cache.append((k, v))
+            a = F.scaled_dot_product_attention(
+                q, k, v, attn_mask=mask, scale=hd**-0.5, enable_gqa=nh != nkv
+            )
+            x = x + layer.o(a.transpose(1, 2).reshape(q_len, length, nh * hd))
+            h = self._norm(x, layer.norm_post)
+            gate, up = layer.gate_up(h).chunk(2, dim=-1)
+            x = x + layer.down(F.silu(gate) * up)
+        return self._norm(x, self.norm_out).float(), (cache if return_cache else None)

@@ -311,15 +311,20 @@ class VoxAfford(nn.Module):
             centre = torch.zeros_like(points[:, :1])
             scale = torch.ones_like(points[:, :1, :1])
         grid_pts = pts * 0.5  # unit sphere -> [-0.5, 0.5]^3, ShapeLLM-Omni's voxelisation cube
+        llm_input = self.config.ablation.llm_input
         with torch.no_grad():
-            point_tokens, centres = self.point_encoder(pts)
+            # PointBERT's tokens and group centres feed only the LLM's scene tokens.
+            point_tokens, centres = self.point_encoder(pts) if llm_input != "none" else (None, None)
             occupancy = voxelize(grid_pts, self.config.voxel_encoder.resolution)
             voxel_feats = self.voxel_encoder(occupancy)
         voxel_tokens = None
-        if self.config.ablation.llm_input in ("voxel", "both"):
+        if llm_input in ("voxel", "both"):
             # Voxel tokens for the LLM: the 16^3 features sampled at the PointBERT group centres.
             voxel_tokens = sample_voxel_features(voxel_feats[16], centres * 0.5).to(dtype)
-        scene_tokens = self.scene_projector(point_tokens, voxel_tokens)
+        if llm_input == "none":
+            scene_tokens = pts.new_zeros(pts.shape[0], 0, self.scene_projector.hidden)
+        else:
+            scene_tokens = self.scene_projector(point_tokens, voxel_tokens)
         prefix = self.language_model.prefix_embeds(scene_tokens)
         memory = self.fusion.prepare(voxel_feats, occupancy)
         features = self.point_backbone(pts)

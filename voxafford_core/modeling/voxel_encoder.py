@@ -78,7 +78,8 @@ class DownsampleBlock3d(nn.Module):
 
 
 class VoxelVQVAEEncoder(nn.Module):
-    """``forward(occupancy (B, 1, 64, 64, 64))`` -> ``{R: (B, C_R, R, R, R)}`` for R = 64, 32, 16.
+    """``forward(occupancy (B, 1, 64, 64, 64))`` -> ``{R: (B, C_R, R, R, R)}`` for R = 64, 32, 16,
+    in ``torch.channels_last_3d`` memory format.
 
     The 64^3 and 32^3 features are the outputs of each level's residual blocks (before
     down-sampling); the 16^3 features are the backbone output after ``middle_block``
@@ -134,7 +135,9 @@ class VoxelVQVAEEncoder(nn.Module):
             if i in self.tap_after:
                 taps.append(h)
         h = self.middle_block(h)
-        return {64: taps[0].contiguous(), 32: taps[1].contiguous(), 16: h.contiguous()}
+        # The features stay channels-last (same shapes and values, other strides): the fusion
+        # gathers occupied cells as rows of that layout, so no grid is copied to reorder it.
+        return {64: taps[0], 32: taps[1], 16: h}
 
 
 def load_shapellm_vqvae_encoder(module: VoxelVQVAEEncoder, path: str | Path) -> None:

@@ -1,0 +1,96 @@
+"""The fused inference decoder computes what the Hugging Face LLM with LoRA computes."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from modeling_helpers import cloud, perturb_zero_inits, tiny
+
+from voxafford_core.modeling.language_model import FusedDecoder
+
+TEXTS = ["grasp", "pour the hot water out of the kettle", "lift it"]
+
+
+@pytest.fixture(scope="module")
+def model():
+    m = tiny(ablation={"llm_input": "point"}).eval()
+    perturb_zero_inits(m)
+    return m
+
+
+def _hf_and_fused(model, precision):
+    lm = model.language_model
+    fused = FusedDecoder(lm, precision)
+    with torch.no_grad():
+        scene = model.encode_scene(cloud(1), cache_prefix=True)
+        suffix = lm.suffix_batch(TEXTS, truncate_after_aff=True)
+        ref = lm.forward_cached(scene.prefix_cache, suffix)
+        _, kv = fused(scene.prefix.float(), None, return_cache=True)
+        got, _ = fused(lm.embed(suffix.ids).float(), kv)
+    return ref, got, suffix, scene, kv
+
+
+def test_fused_float32_matches_the_lora_llm_at_every_real_position(model):
+    ref, got, suffix, _, _ = _hf_and_fused(model, "float32")
+    assert got.shape == ref.shape
+    real = suffix.mask.bool()
+    # The LoRA deltas are large here (B ~ 0.3 N(0, 1)), so merging them is a real change ...
+    lora_b = [p for n, p in model.language_model.named_parameters() if "lora_B" in n]
+    assert lora_b and all(float(p.detach().abs().max()) > 0.1 for p in lora_b)
+    # ... and the fused pass still gives the same states to rounding.
+    err = (got - ref)[real].abs().max()
+    assert float(err) < 1e-4 * float(ref[real].abs().max())
+    assert not torch.allclose(got[0, 0], got[1, 0] * 0.5)  # the states are not trivial
+
+
+def test_fused_prefix_cache_equals_the_hugging_face_cache(model):
+    _, _, _, scene, kv = _hf_and_fused(model, "float32")
+    assert len(kv) == len(scene.prefix_cache)
+    for (k, v), (hk, hv) in zip(kv, scene.prefix_cache):
+        assert k.shape == hk.shape and v.shape == hv.shape
+        torch.testing.assert_close(k, hk, atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(v, hv, atol=1e-5, rtol=1e-5)
+
+
+def test_fused_pass_without_a_prefix_equals_one_pass_over_the_whole_prompt(model):
+    lm = model.language_model
+    fused = FusedDecoder(lm, "float32")
+    with torch.no_grad():
+        scene = model.encode_scene(cloud(1))
+        suffix = lm.suffix_batch(TEXTS[:1], truncate_after_aff=True)
+        ref = lm.forward_full(scene.prefix, suffix)
+        whole = torch.cat([scene.prefix, lm.embed(suffix.ids)], dim=1).float()
+        got, _ = fused(whole, None)
+    torch.testing.assert_close(got[:, scene.prefix.shape[1] :], ref, atol=1e-4, rtol=1e-4)
+
+
+def test_fused_decoder_is_a_copy(model):
+    lm = model.language_model
+    fused = FusedDecoder(lm, "float32")
+    before = fused.layers[0].qkv.weight.clone()
+    lora_a = next(p for n, p in lm.named_parameters() if "lora_A" in n)
+    with torch.no_grad():
+        lora_a.add_(1.0)
+        try:
+            assert torch.equal(fused.layers[0].qkv.weight, before)
+            assert not torch.equal(FusedDecoder(lm, "float32").layers[0].qkv.weight, before)
+        finally:
+            lora_a.sub_(1.0)
+
+
+def test_bfloat16_stays_close(model):
+    ref, got, suffix, _, _ = _hf_and_fused(model, "bfloat16")
+    real = suffix.mask.bool()
+    rel = (got - ref)[real].norm() / ref[real].norm()
+    assert torch.isfinite(got).all() and 1e-6 < float(rel) < 0.05, float(rel)
+
+
+def test_unknown_precision_and_unsupported_models_are_refused(model):
+    with pytest.raises(ValueError, match="precision"):
+        FusedDecoder(model.language_model, "int8")
+    assert FusedDecoder.unsupported_reason(model.language_model) == ""
+
+    class NotHF(torch.nn.Module):
+        llm = None
+
+    assert "not a Hugging Face" in FusedDecoder.unsupported_reason(NotHF())
