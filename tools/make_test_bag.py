@@ -2,7 +2,10 @@
 
 A simulated mug on the table, three cameras at 160x144, a few frames each plus camera_info and
 joint_states, recorded by the real bag_record node from the real sim_node over DDS, and the
-cameras' calibration file beside it. Run through make so the ROS environment is set:
+cameras' calibration file beside it, with the scene's ground truth (``ground_truth.npz``: dense
+surface samples of the mug in the base frame, ``surface_points (S, 3)``, and which of them are
+its handle, ``surface_region (S,)``; a cloud point is on the handle when its nearest sample
+within 1 cm is). Run through make so the ROS environment is set:
 
     make setup && .venv/bin/python tools/make_test_bag.py   (with the Makefile's environment)
 """
@@ -16,6 +19,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import rclpy
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.parameter import Parameter
@@ -28,6 +32,29 @@ TOPICS = (
     + [f"/camera_{i}/camera_info" for i in range(3)]
     + ["/joint_states"]
 )
+
+
+def write_ground_truth(sim: SimNode, path: Path, seed: int) -> None:
+    """The simulated object's surface samples and pick region, as the simulator knows them."""
+
+    def read():
+        world = sim.world
+        points, parts = world.object_surface_base()
+        obj = world.object
+        return points, parts, obj.surface_region, list(obj.mesh.part_names), world.object_pose()
+
+    points, parts, region, names, pose = sim._call(read)
+    np.savez_compressed(
+        path,
+        surface_points=points.astype(np.float32),
+        surface_region=np.asarray(region, dtype=bool),
+        surface_parts=parts.astype(np.int8),
+        part_names=np.array(names),
+        region_parts=np.array(sorted({names[p] for p in parts[region]})),
+        object_pose=pose,
+        category=np.array("mug"),
+        seed=np.array(seed),
+    )
 
 
 def main() -> int:
@@ -68,6 +95,7 @@ def main() -> int:
         time.sleep(0.1)
     executor.shutdown(timeout_sec=5)
     recorder.close()
+    write_ground_truth(sim, args.out / "ground_truth.npz", seed=7)
     sim.close()
     print(recorder.writer.counts)
     rclpy.try_shutdown()

@@ -3,11 +3,19 @@
 This is everything ``affordance_node`` does between decoding clouds and encoding the reply, so
 the node stays a thin adapter and the logic is testable without ROS:
 
-1. the perception pipeline fuses the cameras' clouds and chooses the target object (when the
-   request names an object, or the query names a known object category, and several objects
-   are on the table, each candidate is scored by the model and the best one wins);
-2. the predictor encodes the object once (``set_scene``) and answers the query;
-3. scores are thresholded into a mask.
+1. the perception pipeline fuses the cameras' clouds and returns the objects on the table
+   (clusters) with a default target (``target_selection``);
+2. when the request names an object (``object_name``, or an object word in the query), the
+   target is the cluster whose size is that of the named category
+   (:mod:`voxafford_core.perception.categories`), the closest one when several are; a name
+   no cluster matches fails with the sizes and categories of what was found, and a word
+   that names no category the model knows fails with the known ones;
+3. the predictor encodes that one object (``set_scene``, once per request) and answers the
+   query;
+4. scores are thresholded into a mask.
+
+``Detection.timings`` has one entry per stage and ``total``; the stages follow one another
+with no gap, so they add up to ``total``.
 
 Bad requests and bad input never raise: :meth:`AffordanceDetector.detect` returns a
 :class:`Detection` with ``success=False`` and a message that says what was wrong.
@@ -15,51 +23,103 @@ Bad requests and bad input never raise: :meth:`AffordanceDetector.detect` return
 
 from __future__ import annotations
 
-import re
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from voxafford_core.config import check_choice, param
+from voxafford_core.perception.categories import (
+    CATEGORY_SIZES,
+    CATEGORY_WORDS,
+    QUERY_WORDS,
+    ObjectSize,
+    consistent_categories,
+    find_category,
+    measure,
+    size_mismatch,
+)
 from voxafford_core.perception.config import PerceptionConfig
 from voxafford_core.perception.pipeline import PerceptionPipeline, PerceptionResult
 
 DTYPES = ("float32", "bfloat16", "float16")
 
-#: Object words a query may name, mapped to the category the model knows them by.
-OBJECT_WORDS: dict[str, str] = {
-    "mug": "mug",
-    "cup": "cup",
-    "glass": "cup",
-    "bowl": "bowl",
-    "bottle": "bottle",
-    "knife": "knife",
-    "scissors": "scissors",
-    "pan": "pan",
-    "pot": "pan",
-    "ladle": "ladle",
-    "spoon": "ladle",
-    "fruit": "fruit",
-    "apple": "fruit",
-    "orange": "fruit",
-    "vase": "vase",
-    "bag": "bag",
-    "laptop": "laptop",
-}
+#: Object words a free-form query may name its object by, mapped to the category.
+OBJECT_WORDS: dict[str, str] = QUERY_WORDS
+
+
+class UnknownObjectError(ValueError):
+    """An object name that names no category the model knows."""
 
 
 def named_object(query: str, object_name: str = "") -> str:
-    """The object a request names: ``object_name`` if given, else an object word in the query."""
+    """The category a request names: ``object_name``'s if given, else an object word's in the
+    query (:data:`OBJECT_WORDS`); ``""`` when neither names one.
+
+    Raises:
+        UnknownObjectError: ``object_name`` is given and names no known category.
+    """
     if object_name.strip():
-        return object_name.strip().lower()
-    for word in re.findall(r"[a-z]+", query.lower()):
-        if word in OBJECT_WORDS:
-            return word
-        if word.endswith("s") and word[:-1] in OBJECT_WORDS:
-            return word[:-1]
-    return ""
+        found = find_category(object_name, CATEGORY_WORDS)
+        if found is None:
+            known = ", ".join(sorted(CATEGORY_SIZES))
+            raise UnknownObjectError(
+                f"object_name {object_name.strip()!r} names no object category the model "
+                f"knows; name one of: {known} (or leave object_name empty)"
+            )
+        return found[1]
+    found = find_category(query, OBJECT_WORDS)
+    return found[1] if found is not None else ""
+
+
+@dataclass(frozen=True)
+class ObjectChoice:
+    """Which cluster a request's named category chose, and what every cluster looked like.
+
+    ``index`` is the chosen cluster (-1: none matched); ``sizes`` and ``categories`` (the
+    categories each cluster's size is consistent with, closest first) are per cluster.
+    """
+
+    category: str
+    index: int
+    sizes: list[ObjectSize]
+    categories: list[list[str]]
+
+    def found(self) -> str:
+        """What was found, for a message: ``"cluster 0 (12.0 x 9.6 cm footprint, 10.5 cm
+        tall): mug, fruit; cluster 1 (...): no known category"``."""
+        parts = []
+        for i, (size, cats) in enumerate(zip(self.sizes, self.categories)):
+            what = ", ".join(cats[:4]) if cats else "no known category"
+            parts.append(f"cluster {i} ({size.describe()}): {what}")
+        return "; ".join(parts)
+
+
+def choose_object(
+    clusters: list[np.ndarray],
+    category: str,
+    plane: np.ndarray | None,
+    voxel_size: float,
+    default: int,
+) -> ObjectChoice:
+    """The cluster whose size fits ``category`` (see :mod:`voxafford_core.perception.categories`).
+
+    Of the clusters consistent with the category, the one closest to its size range wins;
+    among equally close ones (e.g. all inside the range), ``default`` (the perception's own
+    choice) if it is one of them, else the first (the largest). Cost: one footprint per
+    cluster, no model.
+    """
+    sizes = [measure(c, plane, voxel_size) for c in clusters]
+    categories = [consistent_categories(s) for s in sizes]
+    fits = [i for i, cats in enumerate(categories) if category in cats]
+    if not fits:
+        return ObjectChoice(category, -1, sizes, categories)
+    closeness = {i: round(size_mismatch(sizes[i], category, allowances=False), 3) for i in fits}
+    best = min(closeness.values())
+    tied = [i for i in fits if closeness[i] == best]
+    index = default if default in tied else tied[0]
+    return ObjectChoice(category, index, sizes, categories)
 
 
 @dataclass
@@ -84,27 +144,22 @@ class DetectorConfig:
         "(steadier masks, this many times the model time; AffordancePredictor.samplings)",
     )
     max_query_length: int = param(300, description="Longest accepted query, characters")
-    candidate_top_fraction: float = param(
-        0.1,
-        description="When choosing among objects, each is scored by the mean of its top "
-        "fraction of per-point scores for the query",
-    )
     perception: PerceptionConfig = param(
         factory=PerceptionConfig, description="Perception front end"
     )
 
     def __post_init__(self) -> None:
         check_choice("DetectorConfig", "dtype", self.dtype, DTYPES)
+        if self.checkpoint and self.preset:
+            raise ValueError(
+                f"DetectorConfig: checkpoint {self.checkpoint!r} and preset {self.preset!r} are "
+                "both set; give one (a preset builds random weights, ignoring any checkpoint)"
+            )
         if self.samplings < 1:
             raise ValueError(f"DetectorConfig.samplings must be >= 1, got {self.samplings}")
         if self.max_query_length < 1:
             raise ValueError(
                 f"DetectorConfig.max_query_length must be >= 1, got {self.max_query_length}"
-            )
-        if not 0.0 < self.candidate_top_fraction <= 1.0:
-            raise ValueError(
-                "DetectorConfig.candidate_top_fraction must be in (0, 1], got "
-                f"{self.candidate_top_fraction}"
             )
 
 
@@ -114,7 +169,10 @@ class Detection:
 
     ``points (K, 3)`` float32 are the target object's points in the base frame, ``scores (K,)``
     float32 in [0, 1] and ``mask (K,)`` bool (``scores >= threshold``). ``perception`` is the
-    front end's result (fused cloud, clusters), present whenever perception ran.
+    front end's result (fused cloud, clusters, ``frames``: the cameras fused), present whenever
+    perception ran; ``category`` is the object category the request named (``""``: none) and
+    ``choice`` how the clusters matched it. ``timings``: stage -> milliseconds, stages adding
+    up to ``total``.
     """
 
     success: bool
@@ -127,6 +185,13 @@ class Detection:
     perception: PerceptionResult | None = None
     timings: dict[str, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    category: str = ""
+    choice: ObjectChoice | None = None
+
+    @property
+    def cameras(self) -> list[str]:
+        """Frame ids of the camera clouds fused for this answer."""
+        return list(self.perception.frames) if self.perception is not None else []
 
     @property
     def num_masked(self) -> int:
@@ -138,6 +203,10 @@ class Detection:
         if not self.mask.any():
             return np.zeros(3)
         return self.points[self.mask].mean(axis=0).astype(np.float64)
+
+
+#: DetectorConfig fields whose change needs a new model; other changes keep the loaded one.
+MODEL_FIELDS = ("checkpoint", "preset", "device", "dtype")
 
 
 def load_predictor(config: DetectorConfig):
@@ -164,6 +233,38 @@ class AffordanceDetector:
         self.pipeline = PerceptionPipeline(config.perception, calibration)
         self.predictor = predictor if predictor is not None else load_predictor(config)
 
+    def reconfigured(self, config: DetectorConfig) -> AffordanceDetector:
+        """A detector for ``config`` that keeps what the change leaves alone.
+
+        The loaded model is kept unless a field of :data:`MODEL_FIELDS` changed (its
+        ``samplings`` follows ``config``); the calibration is kept unless
+        ``perception.calibration_file`` changed (then the file is loaded; an empty name with no
+        cameras follows ``perception.base_frame``). Everything new is built before anything is
+        shared, so if building fails (a checkpoint that does not load, a device this torch
+        lacks, a calibration in another base frame) the exception says why and this detector,
+        its model included, is unchanged.
+        """
+        old = self.config
+        same_model = all(getattr(config, f) == getattr(old, f) for f in MODEL_FIELDS)
+        calibration = self.pipeline.calibration
+        if config.perception.calibration_file != old.perception.calibration_file or (
+            not config.perception.calibration_file and not calibration.cameras
+        ):
+            calibration = None  # PerceptionPipeline loads the file (or starts empty)
+        try:
+            detector = AffordanceDetector(
+                config, self.predictor if same_model else None, calibration
+            )
+        except Exception as exc:
+            what = "the perception pipeline"
+            if not same_model:
+                model = ", ".join(f"{f}={getattr(config, f)!r}" for f in MODEL_FIELDS)
+                what = f"the model ({model}) or {what}"
+            raise RuntimeError(f"cannot build {what}: {type(exc).__name__}: {exc}") from exc
+        if same_model:
+            self.predictor.samplings = config.samplings  # read at the next set_scene
+        return detector
+
     def check_query(self, query: str) -> str | None:
         """Why ``query`` cannot be answered, or None when it is acceptable."""
         if not isinstance(query, str) or not query.strip():
@@ -174,16 +275,6 @@ class AffordanceDetector:
                 f"{self.config.max_query_length} (parameter max_query_length)"
             )
         return None
-
-    def _candidate_score(self, query: str) -> Callable[[np.ndarray], float]:
-        top = self.config.candidate_top_fraction
-
-        def score(points: np.ndarray) -> float:
-            self.predictor.set_scene(points)
-            s = np.sort(self.predictor.query(query))
-            return float(s[-max(1, int(len(s) * top)) :].mean())
-
-        return score
 
     def detect(
         self,
@@ -196,57 +287,100 @@ class AffordanceDetector:
         now_ns: int | None = None,
         transforms: Mapping[str, np.ndarray] | None = None,
     ) -> Detection:
-        """Answer one request. ``threshold`` <= 0 uses ``perception.default_threshold``."""
-        start = time.perf_counter()
+        """Answer one request. ``threshold`` <= 0 uses ``perception.default_threshold``.
+
+        ``object_name`` (or, when it is empty, an object word of ``query``) chooses the object:
+        see the module docstring. The model encodes one object per request.
+        """
+        laps = _Laps()
+        timings = laps.timings
+        if not isinstance(object_name, str):
+            object_name = ""
         problem = self.check_query(query)
         if problem is None and (not np.isfinite(threshold) or not 0.0 <= threshold <= 1.0):
             problem = f"threshold must be in (0, 1], or 0 for the default; got {threshold}"
+        if problem is None and len(object_name) > self.config.max_query_length:
+            problem = (
+                f"object_name has {len(object_name)} characters; the limit is "
+                f"{self.config.max_query_length} (parameter max_query_length)"
+            )
+        category = ""
+        if problem is None:
+            try:
+                category = named_object(query, object_name)
+            except UnknownObjectError as exc:
+                problem = str(exc)
+        laps.lap("check")
         if problem is not None:
-            return Detection(False, problem, query=query if isinstance(query, str) else "")
+            laps.finish()
+            return Detection(
+                False, problem, query=query if isinstance(query, str) else "", timings=timings
+            )
         threshold = threshold if threshold > 0 else self.config.perception.default_threshold
         query = query.strip()
 
-        target = named_object(query, object_name)
-        scorer = self._candidate_score(query) if target else None
         result = self.pipeline.process(
-            clouds, stamps_ns=stamps_ns, now_ns=now_ns, transforms=transforms, scorer=scorer
+            clouds, stamps_ns=stamps_ns, now_ns=now_ns, transforms=transforms
         )
-        timings = {f"perception_{k}": v for k, v in result.timings.items()}
-        if not result.success:
-            timings["total"] = (time.perf_counter() - start) * 1e3
+        laps.add_stages(result.timings, "perception_")
+
+        def failure(message: str, **kw: object) -> Detection:
+            laps.finish()
             return Detection(
                 False,
-                result.message,
+                message,
                 query=query,
                 perception=result,
                 timings=timings,
                 warnings=list(result.warnings),
                 threshold=threshold,
+                category=category,
+                **kw,  # type: ignore[arg-type]
             )
+
+        if not result.success:
+            return failure(result.message)
+        choice = None
+        if category:
+            choice = choose_object(
+                result.clusters,
+                category,
+                result.plane,
+                self.config.perception.voxel_size,
+                result.object_index,
+            )
+            laps.lap("choose_object")
+            if choice.index < 0:
+                n = len(result.clusters)
+                where = "object_name" if object_name.strip() else "the query"
+                return failure(
+                    f"no {category} on the table: none of the {n} object(s) found has the size "
+                    f"of a {category}; found {choice.found()}. Name one of those in {where}, "
+                    "or name no object to take the default target "
+                    f"(perception.target_selection = {self.config.perception.target_selection!r})",
+                    choice=choice,
+                )
+            result = result.with_target(choice.index)
         points = result.object_points
-        t0 = time.perf_counter()
         try:
             self.predictor.set_scene(points)
-            t1 = time.perf_counter()
+            laps.lap("set_scene")
             scores = np.asarray(self.predictor.query(query), dtype=np.float32)
+            laps.lap("query")
         except ValueError as exc:
-            return Detection(
-                False,
-                f"the model rejected the input: {exc}",
-                query=query,
-                perception=result,
-                warnings=list(result.warnings),
-            )
-        t2 = time.perf_counter()
-        timings["set_scene"] = (t1 - t0) * 1e3
-        timings["query"] = (t2 - t1) * 1e3
-        timings["total"] = (t2 - start) * 1e3
+            return failure(f"the model rejected the input: {exc}", choice=choice)
         mask = scores >= threshold
-        what = f" ({target})" if target else ""
+        what = ""
+        if choice is not None:
+            what = f" ({category}: {choice.sizes[choice.index].describe()})"
+        cameras = len(result.frames)
         message = (
             f"{int(mask.sum())} of {len(points)} object points{what} afford '{query}' at "
-            f"threshold {threshold:.2f}"
+            f"threshold {threshold:.2f}; cluster {result.object_index} of "
+            f"{len(result.clusters)}, {cameras} camera{'s' if cameras != 1 else ''} fused"
         )
+        laps.lap("mask")
+        laps.finish()
         return Detection(
             True,
             message,
@@ -258,4 +392,34 @@ class AffordanceDetector:
             perception=result,
             timings=timings,
             warnings=list(result.warnings),
+            category=category,
+            choice=choice,
         )
+
+
+class _Laps:
+    """Stage timings that cover a request with no gap: each stage runs from the end of the one
+    before, so they add up to ``total`` (milliseconds)."""
+
+    def __init__(self) -> None:
+        self.start = self.last = time.perf_counter()
+        self.timings: dict[str, float] = {}
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.timings[stage] = self.timings.get(stage, 0.0) + (now - self.last) * 1e3
+        self.last = now
+
+    def add_stages(self, stages: Mapping[str, float], prefix: str) -> None:
+        """Take a callee's own gapless stages (its ``total`` left out); the call's overhead
+        around them goes to ``prefix + "call"``."""
+        inner = {k: v for k, v in stages.items() if k != "total"}
+        now = time.perf_counter()
+        elapsed = (now - self.last) * 1e3
+        for k, v in inner.items():
+            self.timings[prefix + k] = float(v)
+        self.timings[prefix + "call"] = max(elapsed - sum(inner.values()), 0.0)
+        self.last = now
+
+    def finish(self) -> None:
+        self.timings["total"] = sum(v for k, v in self.timings.items() if k != "total")

@@ -5,13 +5,16 @@ the type comes from the annotation, the description from the field metadata, the
 the dataclass. Nested dataclasses become dotted names (``perception.voxel_size``). Changes at
 run time are validated by rebuilding the dataclass, so its ``__post_init__`` is the only place
 that says what is valid; an invalid change is rejected with that message and nothing changes.
+A valid change is then handed to the node, which applies it fully or refuses it (by raising)
+with the old state kept; either way the node answers the request and keeps running.
+Parameters a node cannot change while it runs are declared read-only, so ROS refuses them.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import typing
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from typing import Any, TypeVar
 
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
@@ -123,18 +126,34 @@ def declare_config(
     *,
     prefix: str = "",
     on_change: Callable[[C], None] | None = None,
+    read_only: bool | Collection[str] = False,
 ) -> C:
     """Declare one parameter per field of ``cls`` on ``node`` and return the validated config.
 
     Raises ``ValueError`` (from the dataclass) if the values given at start-up are invalid, so a
     node with a bad launch configuration stops with a message instead of running misconfigured.
     If ``on_change`` is given, later valid changes call it with the rebuilt config; invalid ones
-    are rejected with the dataclass's message.
+    are rejected with the dataclass's message. ``on_change`` applies the change or raises to
+    refuse it (e.g. a checkpoint that does not load): the exception's message becomes the
+    refusal's reason, the parameter keeps its value, and nothing propagates into the executor.
+
+    ``read_only``: True declares every parameter of ``cls`` read-only, or give the names (with
+    ``prefix``) of those that are; ROS refuses changes to them while the node runs (they can
+    still be given at start-up).
     """
     specs = parameter_specs(cls, prefix)
     by_name = {s.name: s for s in specs}
+    if isinstance(read_only, bool):
+        fixed = set(by_name) if read_only else set()
+    else:
+        fixed = set(read_only)
+        unknown = sorted(fixed - set(by_name))
+        if unknown:
+            raise ValueError(f"read_only names {unknown} are not parameters of {cls.__name__}")
     for spec in specs:
-        descriptor = ParameterDescriptor(description=spec.description, type=spec.ptype.value)
+        descriptor = ParameterDescriptor(
+            description=spec.description, type=spec.ptype.value, read_only=spec.name in fixed
+        )
         # An empty list would be declared as BYTE_ARRAY; declare it by type instead.
         default = spec.default if spec.default != [] else spec.ptype
         node.declare_parameter(spec.name, default, descriptor)
@@ -161,9 +180,15 @@ def declare_config(
                 return SetParametersResult(successful=True)
             try:
                 new = current(mine)
-            except (ValueError, TypeError) as exc:
-                return SetParametersResult(successful=False, reason=str(exc))
-            on_change(new)
+            except Exception as exc:  # the dataclass's check (ValueError), or a wrong type
+                return SetParametersResult(successful=False, reason=str(exc) or repr(exc))
+            try:
+                on_change(new)
+            except Exception as exc:  # refused: the node keeps its old state and keeps running
+                names = ", ".join(sorted(mine))
+                reason = f"{names} not changed: {exc}" if str(exc) else f"{names} not changed"
+                node.get_logger().warning(reason)
+                return SetParametersResult(successful=False, reason=reason)
             return SetParametersResult(successful=True)
 
         node.add_on_set_parameters_callback(validate)

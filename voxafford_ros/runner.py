@@ -3,7 +3,8 @@
 ``rclpy.init`` -> build the node (a configuration error ends the process with a fatal log and
 exit code 1, not a traceback) -> spin (multi-threaded when the node has callback groups that
 must run in parallel) until Ctrl-C, an external shutdown, or the node's ``done()`` -> the
-node's ``close()`` -> ``destroy_node`` -> ``try_shutdown``.
+executor's shutdown (its threads joined) -> the node's ``close()`` -> ``destroy_node`` ->
+``try_shutdown``.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from rclpy.node import Node
 def run_node(factory: Callable[[], Node], name: str, *, threads: int = 1, args=None) -> None:
     rclpy.init(args=args)
     node = None
+    executor = None
     try:
         try:
             node = factory()
@@ -41,6 +43,10 @@ def run_node(factory: Callable[[], Node], name: str, *, threads: int = 1, args=N
         if rclpy.ok():
             raise
     finally:
+        if executor is not None:
+            # Joins the executor's worker threads: one left waiting would keep the process
+            # from exiting after Ctrl-C.
+            executor.shutdown(timeout_sec=5.0)
         if node is not None:
             close = getattr(node, "close", None)
             if close is not None:

@@ -150,7 +150,9 @@ def test_detects_on_the_mug(rig) -> None:
     np.testing.assert_array_equal(mask, (scores >= 0.5).astype(np.uint8))
     assert reply.num_masked == int(mask.sum())
     stages = {t.stage for t in reply.timings}
-    assert {"set_scene", "query", "total", "perception_total"} <= stages
+    assert {"clouds", "perception_cluster", "set_scene", "query", "publish", "total"} <= stages
+    ms = {t.stage: t.ms for t in reply.timings}
+    assert abs(sum(v for k, v in ms.items() if k != "total") - ms["total"]) < 1e-3 * ms["total"]
     assert abs(reply.threshold - 0.5) < 1e-6
 
 
@@ -291,3 +293,58 @@ def test_random_malformed_input_never_crashes(
     detection = fuzz_node.detect(query, threshold=threshold)
     assert isinstance(detection.message, str) and detection.message
     assert not detection.success or detection.points.shape[1] == 3
+
+
+def test_a_clock_jump_back_resets_the_synchroniser(ros_context, scene, predictor, wait_until):
+    """use_sim_time with a /clock that goes back (a bag that loops): the clouds held are of the
+    old timeline and are dropped; a jump forward keeps them."""
+    import rclpy
+    from rosgraph_msgs.msg import Clock
+
+    from msg_adapters.time import ns_to_stamp
+
+    topics = ["/jump/camera_0/points", "/jump/camera_1/points", "/jump/camera_2/points"]
+    node = AffordanceNode(
+        context=ros_context,
+        predictor=predictor,
+        calibration=scene.calibration,
+        parameter_overrides=[
+            Parameter("cloud_topics", value=topics),
+            Parameter("use_sim_time", value=True),
+        ],
+    )
+    source = rclpy.create_node("clock_source", context=ros_context)
+    clock = source.create_publisher(Clock, "/clock", 10)
+    executor = MultiThreadedExecutor(num_threads=2, context=ros_context)
+    executor.add_node(node)
+    executor.add_node(source)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+
+    def set_clock(seconds: float) -> None:
+        ns = int(seconds * 1e9)
+
+        def there() -> bool:
+            clock.publish(Clock(clock=ns_to_stamp(ns)))
+            return node.get_clock().now().nanoseconds == ns
+
+        assert wait_until(there, 20.0), f"the node's clock never reached {seconds} s"
+
+    try:
+        set_clock(100.0)
+        for i in range(3):
+            msg = create_cloud(scene.clouds[f"camera_{i}_depth_optical_frame"], frame_id="f")
+            msg.header.stamp = ns_to_stamp(100 * 10**9 - 10**7)
+            node._on_cloud(i, msg)
+        received = [s.received for s in node.sync.input_stats(100 * 10**9)]
+        assert received == [1, 1, 1]
+        set_clock(100.5)  # forward: nothing changes
+        assert [s.received for s in node.sync.input_stats(100 * 10**9)] == [1, 1, 1]
+        set_clock(97.0)  # back by 3.5 s
+        stats = node.sync.input_stats(97 * 10**9)
+        assert [(s.received, s.age_s) for s in stats] == [(0, None)] * 3
+        assert node.sync.latest(97 * 10**9).items == {}
+    finally:
+        executor.shutdown(timeout_sec=5)
+        source.destroy_node()
+        node.destroy_node()

@@ -84,3 +84,66 @@ def test_invalid_start_up_values_fail_loudly(ros_context) -> None:
             declare_config(node, Outer)
     finally:
         node.destroy_node()
+
+
+def test_a_change_the_node_cannot_apply_is_refused_with_its_reason(ros_context) -> None:
+    import rclpy
+
+    node = rclpy.create_node("params_refuse", context=ros_context)
+    applied: list[Outer] = []
+
+    def apply(config: Outer) -> None:
+        if config.count == 13:
+            raise FileNotFoundError("no model file for count 13")
+        if config.count == 14:
+            raise AssertionError  # no message: the reason still names the parameter
+        applied.append(config)
+
+    try:
+        declare_config(node, Outer, on_change=apply)
+        refused = node.set_parameters([Parameter("count", value=13)])[0]
+        assert not refused.successful
+        assert refused.reason == "count not changed: no model file for count 13"
+        assert node.get_parameter("count").value == 3 and applied == []
+        silent = node.set_parameters([Parameter("count", value=14)])[0]
+        assert not silent.successful and silent.reason == "count not changed"
+        assert node.set_parameters([Parameter("count", value=4)])[0].successful
+        assert applied[-1].count == 4 and node.get_parameter("count").value == 4
+    finally:
+        node.destroy_node()
+
+
+def test_read_only_parameters_are_refused_by_ros(ros_context) -> None:
+    import rclpy
+
+    node = rclpy.create_node(
+        "params_ro",
+        context=ros_context,
+        parameter_overrides=[Parameter("topics", value=["/c"])],  # start-up values still apply
+    )
+    try:
+        config = declare_config(node, Outer, read_only=["topics", "inner.voxel_size"])
+        assert config.topics == ("/c",)
+        assert node.describe_parameter("topics").read_only
+        assert node.describe_parameter("inner.voxel_size").read_only
+        assert not node.describe_parameter("count").read_only
+        result = node.set_parameters([Parameter("topics", value=["/d"])])[0]
+        assert not result.successful and "read-only" in result.reason
+        assert node.get_parameter("topics").value == ["/c"]
+        assert node.set_parameters([Parameter("count", value=7)])[0].successful
+        with pytest.raises(ValueError, match=r"read_only names \['nope'\] are not parameters"):
+            declare_config(node, Inner, prefix="other.", read_only=["nope"])
+    finally:
+        node.destroy_node()
+
+
+def test_read_only_true_covers_every_field(ros_context) -> None:
+    import rclpy
+
+    node = rclpy.create_node("params_ro_all", context=ros_context)
+    try:
+        declare_config(node, Outer, read_only=True)
+        names = [s.name for s in parameter_specs(Outer)]
+        assert all(node.describe_parameter(n).read_only for n in names)
+    finally:
+        node.destroy_node()

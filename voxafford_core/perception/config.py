@@ -81,7 +81,7 @@ class PerceptionConfig:
     target_selection: str = param(
         "nearest",
         description="Default target: 'nearest' (cluster centroid nearest the workspace centre in "
-        "x, y) or 'largest'; a scorer (an object named in the request) overrides it",
+        "x, y) or 'largest'; an object named in the request (by its size) overrides it",
     )
     sync_slop_s: float = param(
         0.05, description="Largest stamp spread of a synchronised set of clouds, seconds"

@@ -2,7 +2,9 @@
 
 ``PerceptionPipeline.process`` fuses the clouds in the base frame, crops them to the workspace
 box, voxel-downsamples, removes the table plane and isolated voxels, clusters what is left and
-chooses the target object. The object cloud the affordance model sees is
+chooses a default target object (``target_selection``; a caller that knows which object it
+wants, e.g. by its category, takes another cluster with :meth:`PerceptionResult.with_target`).
+The object cloud the affordance model sees is
 ``PerceptionResult.object_points``: the voxel centroids of the target, so a model's per-point
 scores for those points need no mapping. For the raw (not downsampled) points of the object,
 ``raw_object_points()`` and ``map_scores()`` give every raw point the score of its voxel; for a
@@ -15,10 +17,11 @@ workspace, no table plane) are reported in ``warnings`` and the others are used.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,8 +39,6 @@ from voxafford_core.perception.stages import (
     fit_table_plane,
     transform_crop,
 )
-
-Scorer = Callable[[np.ndarray], float]
 
 
 def _empty() -> np.ndarray:
@@ -57,7 +58,9 @@ class PerceptionResult:
         object_index: index of the target in ``clusters``; -1 on failure.
         cluster_indices: for each cluster, its rows ``(K_j,)`` in ``fused``.
         plane: ``(4,)`` table plane ``(a, b, c, d)``, height ``= a x + b y + c z + d``; or None.
-        timings: stage name -> wall-clock milliseconds (``total`` included).
+        timings: stage name -> wall-clock milliseconds; the stages follow one another with no
+            gap, from the call (waiting for a concurrent call included) to the return, so they
+            add up to ``total``, which is included.
         warnings: recoverable problems, for the node to log (a stale camera is named here).
         frames: frame ids of the clouds that were used.
     """
@@ -76,6 +79,26 @@ class PerceptionResult:
     # Cropped raw points (3, n) and their voxel rows in ``fused`` (n,), for raw_object_points().
     _raw: np.ndarray | None = field(default=None, repr=False)
     _inverse: np.ndarray | None = field(default=None, repr=False)
+
+    def with_target(self, index: int) -> PerceptionResult:
+        """This result with cluster ``index`` as the target object (same clusters and cloud).
+
+        Raises:
+            ValueError: the result has no clusters or ``index`` is not one of them.
+        """
+        if not self.success or not 0 <= index < len(self.clusters):
+            raise ValueError(
+                f"cluster index {index} is not one of the {len(self.clusters)} clusters found"
+            )
+        target = self.clusters[index]
+        centroid = np.round(target.mean(axis=0, dtype=np.float64), 3).tolist()
+        return dataclasses.replace(
+            self,
+            object_index=index,
+            object_points=target,
+            message=f"target object: cluster {index} of {len(self.clusters)}, {len(target)} "
+            f"points, centroid {centroid}",
+        )
 
     @property
     def object_voxels(self) -> np.ndarray:
@@ -160,7 +183,6 @@ class PerceptionPipeline:
         stamps_ns: Mapping[str, int] | None = None,
         now_ns: int | None = None,
         transforms: Mapping[str, np.ndarray] | None = None,
-        scorer: Scorer | None = None,
     ) -> PerceptionResult:
         """Find the target object in ``clouds``.
 
@@ -171,16 +193,15 @@ class PerceptionPipeline:
                 with both, clouds older than ``max_cloud_age_s`` are skipped with a warning.
             transforms: frame id -> ``(4, 4)`` ``T_base_frame`` (e.g. from TF), overriding the
                 calibration for those frames.
-            scorer: cluster points ``(K_j, 3)`` -> score; with several clusters the best-scored
-                one is the target (the request named an object).
 
         Returns:
             A :class:`PerceptionResult`; ``success=False`` with a message on bad input.
 
         Thread-safe: concurrent calls run one after the other.
         """
+        start = time.perf_counter()
         with self._lock:
-            return self._process(clouds, stamps_ns, now_ns, transforms, scorer)
+            return self._process(clouds, stamps_ns, now_ns, transforms, start)
 
     def _process(
         self,
@@ -188,15 +209,22 @@ class PerceptionPipeline:
         stamps_ns: Mapping[str, int] | None,
         now_ns: int | None,
         transforms: Mapping[str, np.ndarray] | None,
-        scorer: Scorer | None,
+        start: float,
     ) -> PerceptionResult:
         cfg = self.config
-        start = time.perf_counter()
         timings: dict[str, float] = {}
         warnings: list[str] = []
+        last = [start]
+
+        def lap(stage: str) -> None:
+            # Each stage runs from the end of the one before, so the stages add up to the total.
+            now = time.perf_counter()
+            timings[stage] = (now - last[0]) * 1e3
+            last[0] = now
 
         def fail(message: str, **kw: object) -> PerceptionResult:
-            timings["total"] = (time.perf_counter() - start) * 1e3
+            lap("failed")
+            timings["total"] = (last[0] - start) * 1e3
             return PerceptionResult(False, message, timings=timings, warnings=warnings, **kw)
 
         if not isinstance(clouds, Mapping) or len(clouds) == 0:
@@ -231,7 +259,7 @@ class PerceptionPipeline:
                 f"{cfg.max_cloud_age_s} s: " + "; ".join(warnings)
             )
         raw = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
-        timings["transform_crop"] = (time.perf_counter() - start) * 1e3
+        lap("transform_crop")
         if raw.shape[1] == 0:
             return fail(
                 f"no finite points inside the workspace box {list(cfg.workspace_min)} .. "
@@ -240,11 +268,9 @@ class PerceptionPipeline:
                 frames=frames,
             )
 
-        tick = time.perf_counter()
         fused, keys, _, inverse = self._index.downsample(raw)
-        timings["voxelize"] = (time.perf_counter() - tick) * 1e3
+        lap("voxelize")
 
-        tick = time.perf_counter()
         plane, inliers = fit_table_plane(
             fused,
             distance_threshold=cfg.plane_distance_threshold,
@@ -264,15 +290,13 @@ class PerceptionPipeline:
             above = np.flatnonzero(
                 fused @ plane[:3].astype(np.float32) + plane[3] > cfg.table_clearance
             )
-        timings["plane"] = (time.perf_counter() - tick) * 1e3
+        lap("plane")
 
-        tick = time.perf_counter()
         if cfg.outlier_min_neighbors > 0 and len(above):
             counts = (self._index.neighbours(keys[above], self._outlier_offsets) >= 0).sum(axis=1)
             above = above[counts >= cfg.outlier_min_neighbors]
-        timings["outliers"] = (time.perf_counter() - tick) * 1e3
+        lap("outliers")
 
-        tick = time.perf_counter()
         labels = connected_components(self._index.neighbours(keys[above], self._cluster_offsets))
         roots, member_of, sizes = np.unique(labels, return_inverse=True, return_counts=True)
         order = np.argsort(-sizes, kind="stable")
@@ -294,7 +318,7 @@ class PerceptionPipeline:
                 f"cluster_max_points = {cfg.cluster_max_points}"
             )
         clusters = [fused[idx] for idx in cluster_indices]
-        timings["cluster"] = (time.perf_counter() - tick) * 1e3
+        lap("cluster")
         common = dict(
             fused=fused,
             clusters=clusters,
@@ -310,23 +334,17 @@ class PerceptionPipeline:
                 **common,
             )
 
-        tick = time.perf_counter()
-        centre = cfg.workspace_centre
-        try:
-            index = choose_target(clusters, centre, scorer, cfg.target_selection)
-        except Exception as exc:  # the scorer is the caller's model: report, fall back
-            warnings.append(
-                f"object scorer failed ({type(exc).__name__}: {exc}); using "
-                f"target_selection = {cfg.target_selection!r}"
-            )
-            index = choose_target(clusters, centre, None, cfg.target_selection)
-        timings["select"] = (time.perf_counter() - tick) * 1e3
-        timings["total"] = (time.perf_counter() - start) * 1e3
+        index = choose_target(clusters, cfg.workspace_centre, None, cfg.target_selection)
         target = clusters[index]
+        message = (
+            f"target object: cluster {index} of {len(clusters)}, {len(target)} points, centroid "
+            f"{np.round(target.mean(axis=0, dtype=np.float64), 3).tolist()} in {cfg.base_frame}"
+        )
+        lap("select")
+        timings["total"] = (last[0] - start) * 1e3
         return PerceptionResult(
             True,
-            f"target object: cluster {index} of {len(clusters)}, {len(target)} points, centroid "
-            f"{np.round(target.mean(axis=0, dtype=np.float64), 3).tolist()} in {cfg.base_frame}",
+            message,
             object_points=target,
             object_index=index,
             timings=timings,

@@ -82,13 +82,26 @@ def test_two_objects_nearest_largest_and_scored() -> None:
     assert is_box(result, near)
     assert len(result.clusters[0]) >= len(result.clusters[1])  # largest first
     assert is_box(_pipeline(target_selection="largest").process({BASE: points}), far)
-    # A scorer (the request named an object) overrides the default.
-    far_scorer = _pipeline().process({BASE: points}, scorer=lambda c: float(c[:, 1].mean() < -0.2))
-    assert is_box(far_scorer, far)
-    # A failing scorer is reported and the default is used.
-    broken = _pipeline().process({BASE: points}, scorer=lambda c: 1 / 0)
-    assert broken.success and is_box(broken, near)
-    assert any("scorer failed (ZeroDivisionError" in w for w in broken.warnings)
+    # A caller that wants the other object takes it; clusters and raw points follow.
+    other = result.with_target(1 - result.object_index)
+    assert is_box(other, far) and other.object_index == 1 - result.object_index
+    assert len(other.raw_object_points()) > len(far) / 2
+    assert is_box(result, near)  # the original is unchanged
+    with pytest.raises(ValueError, match="not one of the 2 clusters"):
+        result.with_target(2)
+
+
+def test_stage_timings_add_up_to_the_total() -> None:
+    points, _ = tabletop()
+    ok = _pipeline().process({BASE: points})
+    failed = _pipeline().process({"nowhere": points})
+    for result in (ok, failed):
+        stages = sum(v for k, v in result.timings.items() if k != "total")
+        assert result.timings["total"] == pytest.approx(stages, rel=1e-9)
+    assert list(ok.timings) == [
+        "transform_crop", "voxelize", "plane", "outliers", "cluster", "select", "total"
+    ]  # fmt: skip
+    assert not failed.success and list(failed.timings) == ["failed", "total"]
 
 
 def test_map_scores_onto_raw_points() -> None:
