@@ -17,25 +17,42 @@ STAMPS := $(BUILD)/stamps
 APT_PACKAGES := cmake make g++ libusb-1.0-0 python3.11-venv libegl1 libegl-mesa0 libgl1-mesa-dri
 
 # --- The one place that sets the ROS 2 environment of every process the project starts -------
-# (tests, nodes started by tests, the demo, benchmarks). DDS discovery stays on loopback; each
-# make invocation gets its own domain so concurrent runs do not see each other; logs stay in build/.
-export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
-export ROS_DOMAIN_ID := $(shell echo $$(( $$(od -An -N2 -tu2 /dev/urandom) % 100 + 1 )))
-export ROS_HOME := $(BUILD)/ros_home
-export ROS_LOG_DIR := $(BUILD)/ros_home/log
+# (tests, nodes started by tests, the demo, benchmarks), and of a user's shell: `make setup`
+# writes the same values to .venv/setup.bash (`source .venv/setup.bash`). DDS discovery stays on
+# loopback; no network at run time (nothing may download weights or data).
+ROS_ENV := ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST RMW_IMPLEMENTATION=rmw_fastrtps_cpp \
+  HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1
+$(foreach assignment,$(ROS_ENV),$(eval export $(assignment)))
+# Logs and ROS state in build/ (setup.bash: unless the shell has its own ROS_HOME).
+ROS_HOME_DEFAULT := $(BUILD)/ros_home
+export ROS_HOME := $(ROS_HOME_DEFAULT)
+export ROS_LOG_DIR := $(ROS_HOME_DEFAULT)/log
+# The ament index and CMake find the ROS packages in the venv (setup.bash prepends it, and
+# .venv/bin to PATH, so that every node starts by its name).
 export AMENT_PREFIX_PATH := $(VENV)
-export RMW_IMPLEMENTATION := rmw_fastrtps_cpp
-# No network at run time: nothing may download weights or data.
-export HF_HUB_OFFLINE := 1
-export TRANSFORMERS_OFFLINE := 1
+# Make only: each make invocation gets its own domain so that concurrent runs do not see each
+# other (a shell that sourced setup.bash keeps its ROS_DOMAIN_ID, 0 by default).
+export ROS_DOMAIN_ID := $(shell echo $$(( $$(od -An -N2 -tu2 /dev/urandom) % 100 + 1 )))
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 export VOXAFFORD_CACHE ?= $(HOME)/.cache/voxafford
 
 INTERFACE_SOURCES := $(shell find voxafford_interfaces -type f 2>/dev/null)
 
-.PHONY: test pytest demo bench lint format setup clean distclean
+.PHONY: test pytest demo bench lint format setup setup-unlocked clean distclean
 
-setup: $(STAMPS)/package
+# Set-up runs under a lock: make invocations started side by side (several terminals, CI jobs)
+# take turns, so that none installs into .venv while another is half-way through the same step.
+setup:
+	@mkdir -p $(BUILD)
+	@flock $(BUILD)/setup.lock $(MAKE) --no-print-directory setup-unlocked
+
+setup-unlocked: $(STAMPS)/package $(VENV)/setup.bash
+
+# A user's shell in one line, `source .venv/setup.bash`: the ROS environment above.
+# It also names .venv/colcon_defaults.yaml, so that `colcon build` gets the wheels' include fix.
+$(VENV)/setup.bash: Makefile tools/write_setup_bash.py tools/cmake/fix_wheel_includes.cmake $(STAMPS)/venv
+	$(PY) tools/write_setup_bash.py --venv $(VENV) --ros-home $(ROS_HOME_DEFAULT) \
+	  --cmake-include tools/cmake/fix_wheel_includes.cmake $(ROS_ENV)
 
 $(STAMPS)/apt: Makefile
 	@mkdir -p $(STAMPS)
@@ -66,10 +83,10 @@ $(STAMPS)/interfaces: $(INTERFACE_SOURCES) tools/cmake/fix_wheel_includes.cmake 
 	  || { cat cmake-configure.log; exit 1; }
 	cd $(BUILD)/voxafford_interfaces && PATH=$(VENV)/bin:$$PATH cmake --build . -j2 > cmake-build.log \
 	  && cmake --install . > cmake-install.log || { tail -50 cmake-build.log; exit 1; }
-	$(PY) -c "from voxafford_interfaces.srv import DetectAffordance, Pick"
+	$(PY) -c "from voxafford_interfaces.srv import DetectAffordance, Pick, PlanGrasps; from voxafford_interfaces.action import Pick"
 	@touch $@
 
-$(STAMPS)/package: setup.py setup.cfg package.xml resource/voxafford_ros $(shell find config -type f 2>/dev/null) $(STAMPS)/interfaces
+$(STAMPS)/package: setup.py setup.cfg package.xml resource/voxafford_ros $(shell find config launch -type f 2>/dev/null) $(STAMPS)/interfaces
 	@echo "==> installing voxafford_ros (editable) into $(VENV)"
 	$(PY) -m pip install -q --no-deps --no-build-isolation -e .
 	$(PY) tools/install_ament_resources.py --prefix $(VENV)

@@ -40,6 +40,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         *_tree("config", f"share/{PACKAGE}/config"),
+        *_tree("launch", f"share/{PACKAGE}/launch"),
     ],
     install_requires=["setuptools"],
     zip_safe=False,

@@ -1,48 +1,213 @@
-"""Pick benchmark: the paper's real-robot protocol (Table 8) in simulation.
+"""Pick benchmark: the paper's real-robot protocol (Table 8) in simulation, judged strictly.
 
-Five objects (cup with handle, cup without handle, fruit, ladle, pan) x 10 trials at random
-poses, each with the paper's kind of query, through the whole pipeline: rendered depth from
-three cameras -> affordance_node (perception + the model) -> grasp_node (plan, execute) ->
-lifted or not, judged by the simulator's ground truth. A trial succeeds when the object is held
-and lifted; when the query names a part ("grasp the pan by its handle") the fingers must also
-have taken it by that part: at both contacts most object points belong to the true affordance
-region (:func:`voxafford_core.grasping.pick.grasp_on_region`). "grasp the cup" and "pick up the
-fruit" ask for the object, so any lift counts. The paper's real robot: 33 of 50.
+Three sets of scenes, each run through the whole pipeline: rendered depth from three cameras ->
+affordance_node (perception + the model) -> grasp_node (plan, execute) -> sim_node's ground
+truth.
 
-    make bench-pick            # or: python bench/pick.py --trials 2 --objects mug pan
-    python bench/pick.py --objects pan --grasp-param planner.candidates.weight_object_center:=1.0
+- ``--set paper``: the paper's five objects (cup with handle, cup without handle, fruit, ladle,
+  pan), new random instances at random poses. The paper's real robot: 33 of 50.
+- ``--set real``: real meshes with labelled regions (the held-out real meshes'
+  region definitions, ``voxafford_core/data/heldout/real/regions``; pybullet_data's mug when
+  none is there), at random poses; a mesh whose region is wider than the Panda's stroke allows
+  is scaled down, and the table says by how much.
+- ``--set clutter``: the target among one to three other objects; the query names the target.
 
-Prints a success table and, as its last line, JSON
-``{"successes": S, "trials": T, "per_object": {...}}``; ``lifted_off_region`` counts the lifts
-whose fingers were off the true region (not successes where the query names the part), and
-``closed_off_region`` the executed grasps that lifted nothing with the fingers off it (a mask on
-the wrong part: a pan taken by its rim wall slips out, and is reported as a slip).
+Each trial's query is drawn from everyday phrasings (``bench/pick_queries.json``: imperative,
+polite, question, indirect; the families take turns), or with ``--phrasing fixed`` the one
+query per object of earlier runs ("grasp the mug by its handle"). A trial is a **strict**
+success when the target is held and lifted with both fingers on the region its query affords
+(the cup by its body, the fruit anywhere, handles by the handle), judged from where the fingers
+touch the object in the simulator (:func:`sim.world.judge_grasp`); **lenient** counts any lift of
+the target. ``--ground-truth`` replaces the model's masks with sim_node's true ones, which
+measures the robot side alone.
+
+    make bench-pick BENCH_ARGS="--trials 2"
+    python bench/pick.py --set real --trials 3 --ground-truth
+    python bench/pick.py --set clutter --objects mug fruit --trials 5
+
+Prints a table per object and per phrasing family (strict and lenient side by side) and, as
+its last line, JSON ``{"set", "strict", "lenient", "trials", "per_object", "per_family"}``
+(``successes`` is ``strict``); every trial is in ``OUT/results.json``.
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import statistics
 import sys
 import time
 from pathlib import Path
 
-from msg_adapters.geometry import pose_to_matrix
-from voxafford_core.grasping.pick import grasp_on_region
+import numpy as np
+
 from voxafford_ros.demo import OBJECT_QUERIES, model_params
-from voxafford_ros.launch import SimPickSession
+from voxafford_ros.supervisor import SimPickSession
 
-# Objects whose query names the part to grasp by: their lifts must be on it.
-PART_QUERIES = frozenset(obj for obj, query in OBJECT_QUERIES.items() if " by its " in query)
-
+QUERIES_FILE = Path(__file__).resolve().parent / "pick_queries.json"
 PAPER = {"mug": 8, "cup": 5, "fruit": 6, "ladle": 5, "pan": 9}
+# Objects a gripper cannot lift off the table (a faucet is fixed to its basin).
+NOT_PICKABLE = frozenset({"faucet"})
+LONG = frozenset({"pan", "ladle"})
+
+
+def load_queries(path: Path = QUERIES_FILE) -> dict:
+    """``{"families": [...], "objects": {name: {family: [phrasing, ...]}}}``."""
+    data = json.loads(path.read_text())
+    for name, families in data["objects"].items():
+        missing = [f for f in data["families"] if not families.get(f)]
+        if missing:
+            raise ValueError(f"{path}: {name} has no phrasings for {missing}")
+    return data
+
+
+def phrasings_for(queries: dict, name: str, handle: bool) -> dict[str, list[str]]:
+    """The phrasings by family for an object called ``name`` (its own, else the generic
+    handle / body ones with ``{object}`` filled in)."""
+    objects = queries["objects"]
+    if name in objects:
+        return objects[name]
+    generic = objects["_handle" if handle else "_body"]
+    return {f: [q.replace("{object}", name) for q in qs] for f, qs in generic.items()}
+
+
+def draw_query(queries: dict, name: str, handle: bool, turn: int, seed: int) -> tuple[str, str]:
+    """The ``(family, query)`` of a trial: the families take turns (``turn``: the trial's number
+    plus the object's, so that one trial per object still covers every family), the phrasing
+    within the family is drawn with ``seed``."""
+    families = queries["families"]
+    family = families[turn % len(families)]
+    options = phrasings_for(queries, name, handle)[family]
+    return family, options[int(np.random.default_rng(seed).integers(len(options)))]
+
+
+# --- the scenes of each set ------------------------------------------------------------------
+
+
+def real_meshes(names: list[str] | None) -> list[dict]:
+    """The real meshes to run: per mesh its name, category, reset fields and scale note."""
+    from sim.mesh_objects import (
+        MAX_GRASP_WIDTH,
+        MeshObjectSpec,
+        load_mesh_object,
+        narrowest_region_width,
+    )
+
+    entries = []
+    try:
+        from voxafford_core.data.real_meshes import REGIONS_DIR, load_definitions
+
+        definitions = load_definitions(REGIONS_DIR)
+    except (ImportError, FileNotFoundError):
+        definitions = []
+    sources = [(d.path, d.name) for d in definitions if d.category not in NOT_PICKABLE]
+    if not sources:
+        import pybullet_data
+
+        sources = [(Path(pybullet_data.getDataPath()) / "objects" / "mug.obj", "mug_pybullet")]
+    for path, name in sources:
+        if names and name not in names:
+            continue
+        # The single hull is enough to measure it; sim_node decomposes (and caches) it.
+        spec = MeshObjectSpec(str(path), check_gripper=False, decomposition="hull")
+        try:
+            loaded = load_mesh_object(spec)
+        except ValueError as exc:
+            print(f"skipping {name}: {exc}", flush=True)
+            continue
+        width = narrowest_region_width(loaded.surface_points, loaded.surface_region)
+        scale, note = 1.0, ""
+        if width > MAX_GRASP_WIDTH:
+            scale = round(MAX_GRASP_WIDTH / width * 0.97, 3)
+            note = f"scaled x{scale} ({width * 1000:.0f} mm wide region)"
+        query_name = loaded.category or "mug"  # the unlabelled fallback is pybullet's mug
+        entries.append(
+            {
+                "name": name,
+                "query_name": query_name,
+                "handle": loaded.handle,
+                "reset": {"mesh": str(path), "scale": scale, "name": query_name},
+                "note": note,
+            }
+        )
+    if names:
+        unknown = sorted(set(names) - {e["name"] for e in entries})
+        if unknown:
+            raise SystemExit(f"no real mesh called {unknown}; have {[s[1] for s in sources]}")
+    return entries
+
+
+def clutter_for(target: str, seed: int) -> list[str]:
+    """One to three other objects for a clutter scene around ``target`` (seeded): distinct
+    categories, at most one long-handled one (a pan or a ladle) in the scene."""
+    rng = np.random.default_rng(seed)
+    count = int(rng.integers(1, 4))
+    others = [c for c in PAPER if c != target]
+    rng.shuffle(others)
+    chosen: list[str] = []
+    long_used = target in LONG
+    for c in others:
+        if c in LONG:
+            if long_used:
+                continue
+            long_used = True
+        chosen.append(c)
+        if len(chosen) == count:
+            break
+    return chosen
+
+
+def reset(session: SimPickSession, seed: int, timeout_s: float = 300.0, **fields):
+    """A new scene from ``~/reset_scene`` fields (object or mesh, clutter, ...)."""
+    from voxafford_interfaces.srv import ResetScene
+
+    reply = session.call(session._reset, ResetScene.Request(seed=seed, **fields), timeout_s)
+    session.latest.clear()
+    return reply
+
+
+def fresh_truth(session: SimPickSession, timeout_s: float = 10.0) -> dict:
+    """sim_node's ground truth published after now (the state the pick left)."""
+    session.latest.pop("truth", None)
+    deadline = time.monotonic() + timeout_s
+    while "truth" not in session.latest and time.monotonic() < deadline:
+        session.executor.spin_once(timeout_sec=0.1)
+    return session.truth()
+
+
+def pick(session: SimPickSession, query: str, object_name: str):
+    if object_name and "object_name" in inspect.signature(session.pick).parameters:
+        return session.pick(query, object_name=object_name)
+    if object_name:
+        from voxafford_interfaces.srv import Pick
+
+        request = Pick.Request(query=query, object_name=object_name)
+        return session.call(session._pick, request, 600.0)
+    return session.pick(query)
+
+
+# --- the run ---------------------------------------------------------------------------------
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--objects", nargs="+", default=list(PAPER), choices=sorted(OBJECT_QUERIES))
-    parser.add_argument("--trials", type=int, default=10)
+    parser.add_argument(
+        "--set", dest="scene_set", default="paper", choices=("paper", "real", "clutter")
+    )
+    parser.add_argument(
+        "--objects",
+        nargs="+",
+        default=None,
+        help="paper / clutter: categories (default all five); real: mesh names (default all)",
+    )
+    parser.add_argument("--trials", type=int, default=10, help="trials per object")
+    parser.add_argument("--phrasing", default="natural", choices=("natural", "fixed"))
+    parser.add_argument(
+        "--object-name",
+        action="store_true",
+        help="also pass the target's name as the pick's object_name (default: the query alone)",
+    )
     parser.add_argument("--checkpoint", default="", help="default: the shipped model")
     parser.add_argument("--seed", type=int, default=100, help="first trial's seed")
     parser.add_argument("--out", default="build/bench_pick")
@@ -60,12 +225,35 @@ def main(argv: list[str] | None = None) -> int:
         help="a grasp_node parameter, e.g. planner.candidates.weight_object_center:=1.0",
     )
     args = parser.parse_args(argv)
+    queries = load_queries()
+
+    # What each object of the set is: its name in queries, whether it is taken by a handle,
+    # and the reset fields that place it.
+    if args.scene_set == "real":
+        targets = real_meshes(args.objects)
+        if not targets:
+            raise SystemExit("no real mesh to run")
+    else:
+        objects = args.objects or list(PAPER)
+        bad = sorted(set(objects) - set(PAPER))
+        if bad:
+            raise SystemExit(f"unknown objects {bad}; choose from {list(PAPER)}")
+        targets = [
+            {
+                "name": o,
+                "query_name": o,
+                "handle": o in ("mug", "ladle", "pan"),
+                "reset": {"object": o},
+                "note": "",
+            }
+            for o in objects
+        ]
 
     out = Path(args.out).resolve()
-    results: dict[str, list[dict]] = {obj: [] for obj in args.objects}
+    results: dict[str, list[dict]] = {t["name"]: [] for t in targets}
     session = SimPickSession(
         out,
-        object=args.objects[0],
+        object="mug",
         seed=args.seed,
         model=model_params(args.checkpoint),
         camera_scale=args.camera_scale,
@@ -77,88 +265,139 @@ def main(argv: list[str] | None = None) -> int:
         ),
     )
     try:
-        for obj in args.objects:
+        for k, target in enumerate(targets):
+            name = target["name"]
             for trial in range(args.trials):
                 seed = args.seed + trial
-                reset = session.reset(obj, seed)
-                if not reset.success:
-                    raise RuntimeError(reset.message)
-                # The true region first: sim_node renders it on its simulation thread, and the
-                # pick must then wait for camera clouds newer than that pause.
-                region_points, region_mask = session.true_region(OBJECT_QUERIES[obj])
-                session.wait_for_clouds()
+                if args.phrasing == "fixed":
+                    family = "fixed"
+                    query = OBJECT_QUERIES.get(name) or f"grasp the {target['query_name']}"
+                else:
+                    family, query = draw_query(
+                        queries, target["query_name"], target["handle"], trial + k, seed
+                    )
+                fields = dict(target["reset"])
+                clutter: list[str] = []
+                if args.scene_set == "clutter":
+                    clutter = clutter_for(name, seed)
+                    fields["clutter"] = clutter
+                reply = reset(session, seed, **fields)
+                if not reply.success and clutter:  # no room for that many: one fewer
+                    clutter = clutter[:-1]
+                    fields["clutter"] = clutter
+                    reply = reset(session, seed, **fields)
+                if not reply.success:
+                    raise RuntimeError(reply.message)
+                # The first detection also waits for the model to load (minutes on a busy CPU).
+                first = k == 0 and trial == 0
+                if not session.wait_for_clouds(timeout_s=600.0 if first else 60.0):
+                    print("note: no detection answered with fresh clouds; trying anyway")
                 t0 = time.monotonic()
-                reply = session.pick(OBJECT_QUERIES[obj])
-                truth = session.truth()
-                lifted = bool(reply.success and truth.get("held") and truth.get("lifted"))
-                on_region, frac_a, frac_b = grasp_on_region(
-                    pose_to_matrix(reply.grasp_pose.pose),
-                    float(reply.grasp_width),
-                    region_points,
-                    region_mask,
-                )
-                ok = lifted and (on_region or obj not in PART_QUERIES)
-                executed = any(t.stage == "execute" for t in reply.timings)
-                message = reply.message
-                if lifted and not on_region and obj in PART_QUERIES:
+                answer = pick(session, query, target["query_name"] if args.object_name else "")
+                truth = fresh_truth(session)
+                strict = bool(answer.success and truth.get("strict"))
+                lenient = bool(answer.success and truth.get("lenient"))
+                others_lifted = [
+                    o["name"]
+                    for o in truth.get("objects", [])[1:]
+                    if o.get("lifted") and o.get("held")
+                ]
+                message = answer.message
+                if lenient and not strict:
+                    fa, fb = truth.get("fingers_on_region", [0.0, 0.0])
                     message = (
-                        f"lifted, but not by the queried region: {frac_a:.0%} and {frac_b:.0%} "
-                        f"of the points at the two contacts are on it ({reply.message})"
+                        f"lifted, but not by the region: {fa:.0%} and {fb:.0%} of each finger's "
+                        f"contact on it ({answer.message})"
                     )
-                elif executed and not lifted and not on_region and obj in PART_QUERIES:
-                    message = (
-                        f"grasped off the queried region ({frac_a:.0%} and {frac_b:.0%} of the "
-                        f"points at the two contacts are on it): {reply.message}"
-                    )
-                results[obj].append(
+                elif others_lifted:
+                    message = f"lifted the wrong object ({', '.join(others_lifted)})"
+                results[name].append(
                     {
                         "seed": seed,
-                        "success": ok,
-                        "lifted": lifted,
-                        "executed": executed,
-                        "on_region": on_region,
+                        "family": family,
+                        "query": query,
+                        "clutter": clutter,
+                        "strict": strict,
+                        "lenient": lenient,
+                        "wrong_object": bool(others_lifted),
+                        "fingers_on_region": truth.get("fingers_on_region"),
+                        "stage": answer.stage,
                         "message": message,
                         "seconds": round(time.monotonic() - t0, 1),
                     }
                 )
                 print(
-                    f"{obj:6s} trial {trial:2d} (seed {seed}): {'ok  ' if ok else 'FAIL'} "
-                    f"{message[:90]}",
+                    f"{name:16s} trial {trial:2d} (seed {seed}): "
+                    f"{'ok  ' if strict else ('LIFT' if lenient else 'FAIL')} "
+                    f"[{family}] '{query}'"
+                    + (f" among {', '.join(clutter)}" if clutter else "")
+                    + f": {message[:80]}",
                     flush=True,
                 )
     finally:
         session.close()
 
+    summary = summarise(results, targets, args)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(results, indent=1))
+    print(json.dumps(summary))
+    return 0
+
+
+def summarise(results: dict[str, list[dict]], targets: list[dict], args) -> dict:
+    """Print the per-object and per-family tables; return the JSON summary."""
+    notes = {t["name"]: t["note"] for t in targets}
+    paper = args.scene_set == "paper"
+    mode = "true masks" if args.ground_truth else "model"
+    print(f"\n{args.scene_set} set, {mode}, {args.phrasing} phrasings")
     print(
-        f"\n{'object':8s} {'ours':>8s} {'paper (real robot)':>20s} {'median s':>10s} "
-        f"{'lifted off region':>18s} {'closed off region':>18s}"
+        f"{'object':16s} {'strict':>8s} {'lenient':>8s} "
+        + (f"{'paper (real robot)':>19s} " if paper else "")
+        + f"{'wrong obj':>9s} {'median s':>9s}  note"
     )
     per_object = {}
-    for obj, rows in results.items():
-        s = sum(r["success"] for r in rows)
-        per_object[obj] = {
-            "successes": s,
-            "trials": len(rows),
-            "lifted_off_region": sum(r["lifted"] and not r["on_region"] for r in rows),
-            "closed_off_region": sum(
-                r["executed"] and not r["lifted"] and not r["on_region"] for r in rows
-            ),
-        }
+    for name, rows in results.items():
+        n = len(rows)
+        s, le = sum(r["strict"] for r in rows), sum(r["lenient"] for r in rows)
+        wrong = sum(r["wrong_object"] for r in rows)
+        per_object[name] = {"strict": s, "lenient": le, "trials": n, "wrong_object": wrong}
         median = statistics.median(r["seconds"] for r in rows) if rows else 0.0
         print(
-            f"{obj:8s} {s:>4d}/{len(rows):<3d} {PAPER[obj]:>16d}/10 {median:10.1f} "
-            f"{per_object[obj]['lifted_off_region']:>18d} "
-            f"{per_object[obj]['closed_off_region']:>18d}"
+            f"{name:16s} {s:>4d}/{n:<3d} {le:>4d}/{n:<3d} "
+            + (f"{PAPER.get(name, 0):>15d}/10 " if paper else "")
+            + f"{wrong:>9d} {median:9.1f}  {notes.get(name, '')}"
         )
-    total = sum(v["successes"] for v in per_object.values())
+    per_family: dict[str, dict] = {}
+    for rows in results.values():
+        for r in rows:
+            f = per_family.setdefault(r["family"], {"strict": 0, "lenient": 0, "trials": 0})
+            f["strict"] += r["strict"]
+            f["lenient"] += r["lenient"]
+            f["trials"] += 1
+    print(f"\n{'family':16s} {'strict':>8s} {'lenient':>8s}")
+    for family, f in per_family.items():
+        print(
+            f"{family:16s} {f['strict']:>4d}/{f['trials']:<3d} {f['lenient']:>4d}/{f['trials']:<3d}"
+        )
+    strict = sum(v["strict"] for v in per_object.values())
+    lenient = sum(v["lenient"] for v in per_object.values())
     trials = sum(v["trials"] for v in per_object.values())
     print(
-        f"{'total':8s} {total:>4d}/{trials:<3d} {sum(PAPER[o] for o in results):>16d}/"
-        f"{10 * len(results)}"
-    )
-    (out / "results.json").write_text(json.dumps(results, indent=1))
-    print(json.dumps({"successes": total, "trials": trials, "per_object": per_object}))
-    return 0
+        f"{'total':16s} {strict:>4d}/{trials:<3d} {lenient:>4d}/{trials:<3d}"
+        + (f" (paper's real robot: {sum(PAPER[o] for o in results if o in PAPER)}/"
+           f"{10 * len(results)})" if paper else "")
+    )  # fmt: skip
+    return {
+        "set": args.scene_set,
+        "ground_truth": bool(args.ground_truth),
+        "phrasing": args.phrasing,
+        "strict": strict,
+        "lenient": lenient,
+        "successes": strict,
+        "trials": trials,
+        "per_object": per_object,
+        "per_family": per_family,
+    }
 
 
 if __name__ == "__main__":

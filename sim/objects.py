@@ -14,6 +14,7 @@ to test picks without a model.
 from __future__ import annotations
 
 import os
+import re
 import uuid
 from dataclasses import dataclass, field
 
@@ -24,12 +25,12 @@ from voxafford_core.data.shapes import make_shape
 
 CATEGORIES: tuple[str, ...] = ("mug", "cup", "fruit", "ladle", "pan")
 
-# Parts a robot grasps on each category; when a mesh has none of these names its whole
-# surface is the region.
+# Parts a pick must take on each category (the cup by its body, the fruit anywhere, the others
+# by their handle); when a mesh has none of these names its whole surface is the region.
 AFFORDANCE_PARTS: dict[str, tuple[str, ...]] = {
     "mug": ("handle",),
     "cup": ("body", "wall", "side"),
-    "fruit": ("body", "fruit"),
+    "fruit": (),  # anywhere on it
     "ladle": ("handle",),
     "pan": ("handle",),
 }
@@ -144,13 +145,27 @@ def _centre_of_mass(mesh: SimMesh) -> np.ndarray:
 
 @dataclass
 class ObjectBody:
-    """A spawned object: its PyBullet body id, mesh and dense ground-truth surface samples."""
+    """A spawned object: its PyBullet body id, mesh and dense ground-truth surface samples.
+
+    ``surface_region (S,)`` marks the samples in the region a pick must take (the mesh's
+    affordance parts, or a labels file's region for a mesh object); ``name`` is what a query
+    calls the object.
+    """
 
     body_id: int
     mesh: SimMesh
     com_local: np.ndarray
     surface_points: np.ndarray  # (S, 3) object frame
     surface_parts: np.ndarray  # (S,)
+    surface_region: np.ndarray | None = None  # (S,) bool
+    name: str = ""
+    rest_z: float = 0.0  # lowest point in the base frame once it settled
+    source: str = ""  # the mesh file of a user's object
+
+    def __post_init__(self) -> None:
+        if self.surface_region is None:
+            self.surface_region = np.isin(self.surface_parts, self.mesh.affordance_parts())
+        self.name = self.name or self.mesh.category
 
     @property
     def category(self) -> str:
@@ -168,10 +183,17 @@ def spawn_object(
     spinning_friction: float = 0.1,
     rolling_friction: float = 0.0005,
     rng: np.random.Generator | None = None,
+    surface: tuple[np.ndarray, np.ndarray] | None = None,
+    colour: tuple[float, float, float, float] | None = None,
 ) -> ObjectBody:
-    """Create the PyBullet body of ``mesh`` at world ``position (3,)`` with ``yaw`` (rad)."""
+    """Create the PyBullet body of ``mesh`` at world ``position (3,)`` with ``yaw`` (rad).
+
+    ``surface``: ground-truth samples ``(S, 3)`` in the object frame with their region mask
+    ``(S,)`` (a labelled mesh object's); default: samples of ``mesh`` labelled by its parts.
+    """
     os.makedirs(cache_dir, exist_ok=True)
-    path = os.path.join(cache_dir, f"{mesh.category}_{uuid.uuid4().hex[:8]}.obj")
+    stem = re.sub(r"[^A-Za-z0-9_-]", "_", mesh.category)[:40] or "object"
+    path = os.path.join(cache_dir, f"{stem}_{uuid.uuid4().hex[:8]}.obj")
     _write_collision_obj(mesh, path)
     col = p.createCollisionShape(p.GEOM_MESH, fileName=path, physicsClientId=client)
     colours = {
@@ -189,7 +211,7 @@ def spawn_object(
     vis = p.createVisualShape(
         p.GEOM_MESH,
         fileName=vis_path,
-        rgbaColor=colours.get(mesh.category, (0.7, 0.7, 0.7, 1)),
+        rgbaColor=colour or colours.get(mesh.category, (0.7, 0.7, 0.7, 1)),
         physicsClientId=client,
     )
     if col < 0 or vis < 0:
@@ -213,6 +235,9 @@ def spawn_object(
         restitution=0.0,
         physicsClientId=client,
     )
+    if surface is not None:
+        pts, region = surface
+        return ObjectBody(body, mesh, com, pts, np.zeros(len(pts), np.int64), region.astype(bool))
     rng = rng or np.random.default_rng(0)
     pts, parts = mesh.sample_surface(20000, rng)
     return ObjectBody(body, mesh, com, pts, parts)

@@ -6,13 +6,17 @@ find_package(rosidl_default_generators REQUIRED)
 find_package(sensor_msgs REQUIRED)
 find_package(geometry_msgs REQUIRED)
 find_package(builtin_interfaces REQUIRED)
+find_package(action_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/RankedGrasp.msg"
   "msg/StageTiming.msg"
   "srv/DetectAffordance.srv"
   "srv/Pick.srv"
+  "srv/PlanGrasps.srv"
   "srv/ResetScene.srv"
-  DEPENDENCIES sensor_msgs geometry_msgs builtin_interfaces
+  "action/Pick.action"
+  DEPENDENCIES sensor_msgs geometry_msgs builtin_interfaces action_msgs
 )
 
 ament_export_dependencies(rosidl_default_runtime)

@@ -3,7 +3,7 @@
 <package format="3">
   <name>voxafford_interfaces</name>
   <version>0.1.0</version>
-  <description>Service and message definitions of VoxAfford-ROS (affordance detection, picking).</description>
+  <description>Service, action and message definitions of VoxAfford-ROS (affordance detection, grasp planning, picking).</description>
   <maintainer email="maintainers@voxafford.invalid">VoxAfford-ROS maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -13,6 +13,7 @@
   <depend>sensor_msgs</depend>
   <depend>geometry_msgs</depend>
   <depend>builtin_interfaces</depend>
+  <depend>action_msgs</depend>
 
   <exec_depend>rosidl_default_runtime</exec_depend>
   <member_of_group>rosidl_interface_packages</member_of_group>

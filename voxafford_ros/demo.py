@@ -1,10 +1,11 @@
 """`make demo`: the closed-loop pick in simulation with the shipped default model.
 
 Starts ``sim_node``, ``affordance_node`` and ``grasp_node`` as separate processes, exactly as
-``ros2 run voxafford_ros <node>`` would, asks ``/grasp_node/pick`` for the query, prints the
-outcome with per-stage timings, whether the grasp took the object by its true affordance
-region (sim_node's ground truth), and writes a picture of the scene with the predicted mask and
-the grasp. Logs of every node go to the output folder.
+``ros2 run voxafford_ros <node>`` would, sends the query as a goal of grasp_node's ``~/pick``
+action (printing each stage as its feedback arrives; Ctrl-C cancels it and the arm holds),
+prints the outcome with per-stage timings, whether the grasp took the object by its true
+affordance region (sim_node's ground truth), and writes a picture of the scene with the
+predicted mask and the grasp. Logs of every node go to the output folder.
 
     make demo DEMO_ARGS="--object pan --query 'grasp the pan by its handle'"
 """
@@ -21,7 +22,7 @@ from msg_adapters.point_cloud2 import cloud_to_xyz, read_field
 from voxafford_core import DEFAULT_CHECKPOINT
 from voxafford_core.grasping.pick import grasp_on_region
 from voxafford_core.scene_figure import save_pick_figure
-from voxafford_ros.launch import SimPickSession
+from voxafford_ros.supervisor import SimPickSession
 
 OBJECT_QUERIES = {
     "mug": "grasp the mug by its handle",
@@ -43,6 +44,48 @@ def model_params(checkpoint: str) -> tuple[str, ...]:
         )
         return ("preset:=tiny",)
     return ()
+
+
+def pick_with_feedback(session: SimPickSession, query: str, timeout_s: float = 600.0):
+    """Run the pick as a goal of grasp_node's ``~/pick`` action, printing each stage and motion
+    as its feedback arrives, and return the action's result (the fields of the Pick service's
+    response). Ctrl-C cancels the goal: the arm holds, and the result says where it stopped."""
+    from rclpy.action import ActionClient
+
+    from voxafford_interfaces.action import Pick as PickAction
+
+    client = ActionClient(session.node, PickAction, "/grasp_node/pick")
+    deadline = time.monotonic() + timeout_s
+
+    def spin_until(done, what: str) -> None:
+        while not done():
+            session.procs.check()
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"timed out waiting for {what}")
+            session.executor.spin_once(timeout_sec=0.1)
+
+    def on_feedback(msg) -> None:
+        fb = msg.feedback
+        print(f"    {fb.stage}{': ' + fb.message if fb.message else ''}", flush=True)
+
+    try:
+        spin_until(client.server_is_ready, "the /grasp_node/pick action server")
+        sent = client.send_goal_async(PickAction.Goal(query=query), feedback_callback=on_feedback)
+        spin_until(sent.done, "the goal to be accepted")
+        handle = sent.result()
+        if not handle.accepted:
+            raise RuntimeError("grasp_node refused the pick goal")
+        result = handle.get_result_async()
+        try:
+            spin_until(result.done, "the pick's result")
+        except KeyboardInterrupt:
+            print("  canceling the pick ...", flush=True)
+            handle.cancel_goal_async()
+            deadline = time.monotonic() + 60.0
+            spin_until(result.done, "the canceled pick's result")
+        return result.result().result
+    finally:
+        client.destroy()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -82,8 +125,8 @@ def main(argv: list[str] | None = None) -> int:
         if not session.wait_for_clouds():
             print("error: affordance_node never received the camera clouds", file=sys.stderr)
             return 1
-        print(f"  asking /grasp_node/pick for '{query}' ...")
-        reply = session.pick(query)
+        print(f"  sending '{query}' to the /grasp_node/pick action ...")
+        reply = pick_with_feedback(session, query)
         truth = session.truth()
         latest = dict(session.latest)
     except RuntimeError as exc:

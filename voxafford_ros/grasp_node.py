@@ -1,38 +1,87 @@
-"""grasp_node: from an affordance mask to an executed, verified Franka grasp.
+"""grasp_node: from an affordance mask to an executed, verified Franka grasp, or ranked grasps.
 
-``ros2 service call /grasp_node/pick voxafford_interfaces/srv/Pick "{query: 'grasp the mug by
-its handle'}"`` asks affordance_node for the mask, plans a grasp on the masked region
-(:class:`voxafford_core.grasping.planner.GraspPlanner`: antipodal candidates, Pinocchio IK,
-Ruckig trajectories within Franka's limits), executes it through :class:`RosArm` (every
-trajectory checked before it is published) and verifies the lift by the gripper width, and by
-the simulator's ground truth when ``ground_truth_topic`` is set. ``~/affordance_cloud`` messages
-are planned (not executed) and the grasp is drawn on ``~/markers``.
+The pick is a ROS 2 action, as long-running robot tasks are::
+
+    ros2 action send_goal --feedback /grasp_node/pick voxafford_interfaces/action/Pick \\
+        "{query: 'grasp the mug by its handle'}"
+
+It asks affordance_node for the mask (stage ``detecting``), plans a grasp on the masked region
+(``planning``: :class:`voxafford_core.grasping.planner.GraspPlanner`, antipodal candidates,
+Pinocchio IK, Ruckig trajectories within Franka's limits), executes it through :class:`RosArm`
+(``executing``: every trajectory checked before it is published) and verifies the lift
+(``verifying``: the gripper width, and the simulator's ground truth when
+``ground_truth_topic`` is set). Feedback gives the stage and the timings so far. A cancel holds
+the arm where it is and leaves the gripper as it is (open before the grasp, closed on a held
+object); the result says where it stopped. ``~/pick`` (voxafford_interfaces/srv/Pick) is the
+same pick as a service call, without feedback or cancel.
+
+``~/plan_grasps`` (voxafford_interfaces/srv/PlanGrasps) returns the N best grasps on a query's
+mask or on a given affordance cloud, each checked with IK and the joint limits, and executes
+nothing: for a stack that moves the arm itself. ``~/affordance_cloud`` messages are planned (not
+executed) and the grasp is drawn on ``~/markers``.
+
+Malformed input (clouds, ground truth, joint states) is refused with a reason and never stops
+the node. Parameters are validated on change: a bad value is refused with the reason and the
+old state kept; topic and service names are read-only (restart the node to change them).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 import threading
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
 
+import numpy as np
 from geometry_msgs.msg import Point, PoseStamped
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header, String
 from visualization_msgs.msg import Marker, MarkerArray
 
 from msg_adapters.geometry import matrix_to_pose
-from msg_adapters.point_cloud2 import cloud_to_xyz, read_field
-from voxafford_core.config import check_positive, param
+from msg_adapters.point_cloud2 import cloud_to_xyz, field_names, read_field
+from voxafford_core.config import check_positive, check_range, param
+from voxafford_core.grasping.ik import PANDA_READY_Q
 from voxafford_core.grasping.pick import PickConfig, execute_pick
-from voxafford_core.grasping.planner import GraspPlan, GraspPlanner, GraspPlannerConfig
-from voxafford_interfaces.msg import StageTiming
-from voxafford_interfaces.srv import DetectAffordance, Pick
+from voxafford_core.grasping.planner import (
+    GraspPlan,
+    GraspPlanner,
+    GraspPlannerConfig,
+    GraspRanking,
+)
+from voxafford_interfaces.action import Pick as PickAction
+from voxafford_interfaces.msg import RankedGrasp, StageTiming
+from voxafford_interfaces.srv import DetectAffordance, Pick, PlanGrasps
 from voxafford_ros.parameters import declare_config
 from voxafford_ros.ros_arm import RosArm, RosArmConfig
 from voxafford_ros.runner import run_node
+
+# The stages of a pick, in order, and the name of each one's timing.
+STAGES: dict[str, str] = {
+    "detecting": "detect",
+    "planning": "plan",
+    "executing": "execute",
+    "verifying": "verify",
+}
+# Names connected once at start-up: changing them needs a restart, so ROS refuses a change.
+READ_ONLY_PARAMETERS: tuple[str, ...] = (
+    "detect_service",
+    "ground_truth_topic",
+    "arm.trajectory_topic",
+    "arm.gripper_topic",
+    "arm.joint_states_topic",
+    "arm.result_topic",
+    "arm.gripper_result_topic",
+)
+MAX_PLAN_GRASPS = 100
+BUSY = "a pick is already running; cancel it or wait for its result"
 
 
 @dataclass
@@ -46,21 +95,126 @@ class GraspNodeConfig:
         "/sim_node/ground_truth",
         description="Simulator ground truth (JSON) to verify the lift; empty on a real robot",
     )
+    plan_grasps_count: int = param(
+        5,
+        description=f"Grasps ~/plan_grasps returns for a count of 0 (1..{MAX_PLAN_GRASPS})",
+    )
+    max_cloud_points: int = param(
+        1_000_000, description="Largest affordance cloud accepted (points)"
+    )
+    max_point_distance: float = param(
+        3.0,
+        description="Largest distance of an affordance cloud's point from the base (m); a cloud "
+        "with a point beyond it is refused (is it in the base frame?)",
+    )
     arm: RosArmConfig = param(factory=RosArmConfig, description="Arm and gripper topics")
     planner: GraspPlannerConfig = param(factory=GraspPlannerConfig, description="Grasp planning")
     pick: PickConfig = param(factory=PickConfig, description="Grasp execution and slip checks")
 
     def __post_init__(self) -> None:
         check_positive("GraspNodeConfig", "detect_timeout_s", self.detect_timeout_s)
+        if not self.base_frame.strip():
+            raise ValueError("GraspNodeConfig.base_frame must name a frame, e.g. 'panda_link0'")
+        check_range(
+            "GraspNodeConfig", "plan_grasps_count", self.plan_grasps_count, 1, MAX_PLAN_GRASPS
+        )
+        check_range("GraspNodeConfig", "max_cloud_points", self.max_cloud_points, 1, 50_000_000)
+        check_positive("GraspNodeConfig", "max_point_distance", self.max_point_distance)
+
+
+@dataclass
+class PickReport:
+    """One pick's outcome, for the action's result and the service's response.
+
+    ``stage`` is the stage it ended in (``done`` on success), ``step`` the motion within
+    ``executing``; ``grasp_pose (4, 4)`` the planned TCP pose in the base frame or None;
+    ``timings`` in ms per stage (``detect``, ``plan``, ``execute``, ``verify``, ``total``).
+    """
+
+    success: bool = False
+    message: str = ""
+    canceled: bool = False
+    stage: str = ""
+    step: str = ""
+    grasp_pose: np.ndarray | None = None
+    width: float = 0.0
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+class _StageClock:
+    """Times the stages of one pick and reports each change through ``feedback``."""
+
+    def __init__(
+        self, report: PickReport, feedback: Callable[[str, str, dict[str, float]], None] | None
+    ) -> None:
+        self.report = report
+        self.feedback = feedback
+        self.current = ""  # the stage being timed (report.stage becomes "done" at the end)
+        self.start = self._since = time.perf_counter()
+
+    def enter(self, stage: str, message: str = "") -> None:
+        self._close()
+        self.report.stage = self.current = stage
+        self._since = time.perf_counter()
+        self.note(message)
+
+    def note(self, message: str) -> None:
+        if self.feedback is None or not self.current:
+            return
+        timings = dict(self.report.timings)
+        timings[STAGES[self.current]] = (time.perf_counter() - self._since) * 1e3
+        self.feedback(self.current, message, timings)
+
+    def _close(self) -> None:
+        if self.current:
+            self.report.timings[STAGES[self.current]] = (time.perf_counter() - self._since) * 1e3
+
+    def finish(self) -> None:
+        self._close()
+        self.current = ""
+        self.report.timings["total"] = (time.perf_counter() - self.start) * 1e3
+
+
+def _check_finite(config: Any, prefix: str = "") -> None:
+    """Raise ``ValueError`` naming the first float (or float in a tuple) of the nested
+    dataclass ``config`` that is NaN or infinite: no check of a dataclass lets one through."""
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        name = f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(value):
+            _check_finite(value, f"{name}.")
+            continue
+        values = value if isinstance(value, (list, tuple)) else [value]
+        if any(isinstance(v, float) and not math.isfinite(v) for v in values):
+            raise ValueError(f"{name} must be finite, got {value!r}")
+
+
+def _reference_box(table_z: float) -> tuple[np.ndarray, np.ndarray]:
+    """A 4 x 4 x 8 cm box standing on the table in front of the arm: ``points (N, 3)`` on its
+    sides and top (4 mm apart), ``mask (N,)`` all True. Trial planning for a new config."""
+    step = 0.004
+    a = np.arange(-0.02, 0.02 + 1e-9, step)
+    h = np.arange(0.0, 0.08 + 1e-9, step)
+    u, z = np.meshgrid(a, h)
+    u, z = u.ravel(), z.ravel()
+    sides = [np.stack([np.full_like(u, s * 0.02), u, z], 1) for s in (-1, 1)]
+    sides += [np.stack([u, np.full_like(u, s * 0.02), z], 1) for s in (-1, 1)]
+    x, y = (g.ravel() for g in np.meshgrid(a, a))
+    top = np.stack([x, y, np.full_like(x, 0.08)], 1)
+    points = np.concatenate([*sides, top]) + np.array([0.5, 0.0, table_z])
+    return points, np.ones(len(points), dtype=bool)
 
 
 class GraspNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("grasp_node", **kwargs)
-        self.config = cfg = declare_config(self, GraspNodeConfig)
+        self.config = cfg = declare_config(
+            self, GraspNodeConfig, on_change=self._reconfigure, read_only=READ_ONLY_PARAMETERS
+        )
+        _check_finite(cfg)
         self.planner = GraspPlanner(cfg.planner)
+        self._plan_lock = threading.Lock()  # the planner's kinematics is not thread-safe
         state = MutuallyExclusiveCallbackGroup()
-        requests = MutuallyExclusiveCallbackGroup()
         self.arm = RosArm(self, cfg.arm, callback_group=state)
         self._detect = self.create_client(
             DetectAffordance, cfg.detect_service, callback_group=state
@@ -70,110 +224,454 @@ class GraspNode(Node):
             self.create_subscription(
                 String, cfg.ground_truth_topic, self._on_truth, 10, callback_group=state
             )
-        self.create_service(Pick, "~/pick", self._on_pick, callback_group=requests)
+        self._busy = threading.Lock()  # one pick at a time
+        self._active_goal: bytes | None = None
+        self._cancel = threading.Event()
+        self._action = ActionServer(
+            self,
+            PickAction,
+            "~/pick",
+            execute_callback=self._execute_goal,
+            goal_callback=lambda _goal: GoalResponse.ACCEPT,
+            cancel_callback=self._on_cancel,
+            callback_group=ReentrantCallbackGroup(),
+        )
+        self.create_service(
+            Pick, "~/pick", self._on_pick, callback_group=MutuallyExclusiveCallbackGroup()
+        )
+        self.create_service(
+            PlanGrasps,
+            "~/plan_grasps",
+            self._on_plan_grasps,
+            callback_group=MutuallyExclusiveCallbackGroup(),
+        )
         self.create_subscription(
-            PointCloud2, "~/affordance_cloud", self._on_cloud, 1, callback_group=requests
+            PointCloud2,
+            "~/affordance_cloud",
+            self._on_cloud,
+            1,
+            callback_group=MutuallyExclusiveCallbackGroup(),
         )
         self._marker_pub = self.create_publisher(MarkerArray, "~/markers", 1)
-        self._busy = threading.Lock()
         self.get_logger().info(f"ready: detection from {cfg.detect_service}")
 
+    def destroy_node(self) -> None:
+        self._action.destroy()
+        super().destroy_node()
+
+    # --- inputs and parameters ---------------------------------------------------------------
+
+    def _warn(self, text: str) -> None:
+        self.get_logger().warning(text, throttle_duration_sec=5.0)
+
     def _on_truth(self, msg: String) -> None:
-        self._truth = json.loads(msg.data)
+        try:
+            truth = json.loads(msg.data)
+        except ValueError as exc:
+            self._warn(f"ignoring ground truth that is not JSON ({exc}): {msg.data[:80]!r}")
+            return
+        if not isinstance(truth, dict):
+            self._warn(f"ignoring ground truth that is not a JSON object: {msg.data[:80]!r}")
+            return
+        self._truth = truth
 
-    # --- the pick ------------------------------------------------------------------------------
+    def _reconfigure(self, config: GraspNodeConfig) -> None:
+        """Apply a validated parameter change fully, or raise to refuse it (the old state stays):
+        a new planner is built first (its IK model may not load), then everything is swapped."""
+        _check_finite(config)
+        planner = self.planner
+        if config.planner != self.config.planner:
+            planner = GraspPlanner(config.planner)  # the IK model may not load
+            # Some values fail only when used (a negative seed, a neighbour count): plan once.
+            points, mask = _reference_box(config.planner.candidates.table_z)
+            planner.rank(points, mask, np.asarray(PANDA_READY_Q), 1)
+        self.config = config
+        self.planner = planner
+        self.arm.config = config.arm
 
-    def _detect_mask(self, query: str, object_name: str):
+    def affordance_arrays(
+        self, cloud: PointCloud2
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """An affordance cloud as ``points (N, 3)`` float64 in the base frame, ``mask (N,)``
+        bool and ``scores (N,)`` (None without an ``affordance`` field).
+
+        Points with a non-finite coordinate are dropped, non-finite scores count as 0. Raises
+        ``ValueError`` saying what is wrong: missing fields, a layout that does not hold the
+        points, another frame, no finite points, too many points or points out of reach."""
+        cfg = self.config
+        frame = cloud.header.frame_id
+        if frame and frame.lstrip("/") != cfg.base_frame:
+            raise ValueError(
+                f"the cloud is in frame {frame!r}; grasp_node plans in {cfg.base_frame!r}: "
+                "transform it first"
+            )
+        n = int(cloud.width) * int(cloud.height)
+        if n > cfg.max_cloud_points:
+            raise ValueError(
+                f"the cloud has {n} points, more than max_cloud_points = {cfg.max_cloud_points}"
+            )
+        points = cloud_to_xyz(cloud, copy=True).astype(np.float64)
+        if "mask" not in field_names(cloud):
+            raise ValueError(
+                f"the cloud has no 'mask' field (fields are {field_names(cloud)}); an "
+                "affordance cloud needs x, y, z and mask, as affordance_node's ~/affordance_cloud"
+            )
+        mask = np.asarray(read_field(cloud, "mask"), dtype=np.float64)
+        if mask.shape != (len(points),):
+            raise ValueError(f"field 'mask' must be one value per point, got shape {mask.shape}")
+        scores = None
+        if "affordance" in field_names(cloud):
+            scores = np.asarray(read_field(cloud, "affordance"), dtype=np.float64)
+            if scores.shape != (len(points),):
+                raise ValueError(
+                    f"field 'affordance' must be one value per point, got shape {scores.shape}"
+                )
+        finite = np.isfinite(points).all(axis=1)
+        points = points[finite]
+        mask = np.nan_to_num(mask[finite], nan=0.0) != 0
+        if scores is not None:
+            scores = np.nan_to_num(scores[finite], nan=0.0, posinf=0.0, neginf=0.0)
+        if not len(points):
+            raise ValueError(f"the cloud has no finite points (of {n})")
+        reach = float(np.linalg.norm(points, axis=1).max())
+        if reach > cfg.max_point_distance:
+            raise ValueError(
+                f"a point lies {reach:.3g} m from the base, beyond max_point_distance = "
+                f"{cfg.max_point_distance} m; is the cloud in the base frame {cfg.base_frame!r}?"
+            )
+        return points, mask, scores
+
+    # --- detection and planning ----------------------------------------------------------------
+
+    def _detect_mask(
+        self, query: str, object_name: str, cancelled: Callable[[], bool] = lambda: False
+    ) -> DetectAffordance.Response | None:
+        """affordance_node's answer, or None when canceled while waiting for it."""
+        cfg = self.config
         if not self._detect.wait_for_service(timeout_sec=5.0):
             raise RuntimeError(
-                f"{self.config.detect_service} is not available; is affordance_node running?"
+                f"{cfg.detect_service} is not available; is affordance_node running?"
             )
         future = self._detect.call_async(
             DetectAffordance.Request(query=query, object_name=object_name)
         )
         done = threading.Event()
         future.add_done_callback(lambda _: done.set())
-        if not done.wait(self.config.detect_timeout_s):
-            raise RuntimeError(
-                f"no answer from {self.config.detect_service} in "
-                f"{self.config.detect_timeout_s:.0f} s"
-            )
+        deadline = time.monotonic() + cfg.detect_timeout_s
+        while not done.wait(0.05):
+            if cancelled():
+                future.cancel()
+                return None
+            if time.monotonic() > deadline:
+                future.cancel()
+                raise RuntimeError(
+                    f"no answer from {cfg.detect_service} in {cfg.detect_timeout_s:.0f} s"
+                )
         return future.result()
 
+    def _current_q(self, timeout_s: float = 5.0) -> np.ndarray | None:
+        if not self.arm.wait_for_state(timeout_s):
+            return None
+        return self.arm.joint_positions()
+
     def plan_from_cloud(self, cloud: PointCloud2) -> GraspPlan:
-        """Plan a grasp on an affordance cloud (fields x, y, z, mask) from the current state."""
-        points = cloud_to_xyz(cloud, copy=True)
-        mask = read_field(cloud, "mask").astype(bool)
-        if not self.arm.wait_for_state(5.0):
+        """Plan a grasp on an affordance cloud (fields x, y, z, mask) from the current state.
+        Raises ``ValueError`` for a malformed cloud (see :meth:`affordance_arrays`)."""
+        points, mask, scores = self.affordance_arrays(cloud)
+        q = self._current_q()
+        if q is None:
             return GraspPlan(
                 False, f"no joint states on {self.config.arm.joint_states_topic}", "state"
             )
-        if any(f.name == "affordance" for f in cloud.fields):
-            scores = read_field(cloud, "affordance").astype(float)
-            return self.planner.plan_scored(points, mask, scores, self.arm.joint_positions())
-        return self.planner.plan(points, mask, self.arm.joint_positions())
+        with self._plan_lock:
+            if scores is not None:
+                return self.planner.plan_scored(points, mask, scores, q)
+            return self.planner.plan(points, mask, q)
 
-    def _on_pick(self, request, response):
-        timings: dict[str, float] = {}
-        response.grasp_pose = PoseStamped(header=Header(frame_id=self.config.base_frame))
+    def _plan_lift(self, q: np.ndarray):
+        with self._plan_lock:
+            return self.planner.plan_lift(q)
+
+    # --- the pick ------------------------------------------------------------------------------
+
+    def run_pick(
+        self,
+        query: str,
+        object_name: str = "",
+        *,
+        cancelled: Callable[[], bool] = lambda: False,
+        feedback: Callable[[str, str, dict[str, float]], None] | None = None,
+    ) -> PickReport:
+        """Detect, plan, execute and verify one pick; the action and the service both call this.
+
+        ``cancelled()`` is polled between and during stages; ``feedback(stage, message,
+        timings_ms)`` is called at each stage and motion. Never raises: a fault stops the arm
+        and is reported with the stage it happened in."""
         if not self._busy.acquire(blocking=False):
-            response.success, response.message = False, "a pick is already running"
-            return response
+            return PickReport(message=BUSY)
         try:
-            self._pick(request, response, timings)
-        except Exception as exc:  # every request gets an answer; the arm is left holding
-            self.get_logger().error(f"pick failed: {exc!r}")
-            self.arm.stop()
-            response.success, response.message = False, f"pick failed: {exc}"
+            return self._run_locked(query, object_name, cancelled, feedback)
         finally:
             self._busy.release()
-        response.timings = [StageTiming(stage=k, ms=float(v)) for k, v in timings.items()]
-        if response.success:
-            self.get_logger().info(f"pick '{request.query}': {response.message}")
-        else:
-            self.get_logger().warning(f"pick '{request.query}': {response.message}")
-        return response
 
-    def _pick(self, request, response, timings: dict[str, float]) -> None:
-        t0 = time.perf_counter()
-        detection = self._detect_mask(request.query, request.object_name)
-        timings["detect"] = (time.perf_counter() - t0) * 1e3
-        if not detection.success:
-            response.success, response.message = False, f"detection failed: {detection.message}"
-            return
-        if detection.num_masked == 0:
-            response.success = False
-            response.message = (
-                f"nothing on the object affords '{request.query}' ({detection.message})"
+    def _run_locked(
+        self,
+        query: str,
+        object_name: str,
+        cancelled: Callable[[], bool],
+        feedback: Callable[[str, str, dict[str, float]], None] | None,
+    ) -> PickReport:
+        report = PickReport()
+        clock = _StageClock(report, feedback)
+        self.arm.resume()
+        try:
+            self._pick(query, object_name, report, clock, cancelled)
+        except Exception as exc:  # every request gets an answer; the arm is left holding
+            self.get_logger().error(f"pick failed while {report.stage}: {exc!r}")
+            self.arm.stop()
+            report.success, report.message = False, f"pick failed while {report.stage}: {exc}"
+        finally:
+            clock.finish()
+            self.arm.resume()
+        # rclpy binds a logging call site to one severity: one call per severity.
+        if report.success:
+            self.get_logger().info(f"pick '{query}': {report.message}")
+        else:
+            self.get_logger().warning(f"pick '{query}': {report.message}")
+        return report
+
+    def _canceled(self, report: PickReport, what: str) -> None:
+        report.success, report.canceled = False, True
+        report.message = f"canceled while {report.stage}: {what}"
+
+    def _pick(
+        self,
+        query: str,
+        object_name: str,
+        report: PickReport,
+        clock: _StageClock,
+        cancelled: Callable[[], bool],
+    ) -> None:
+        cfg = self.config
+        clock.enter("detecting", f"asking {cfg.detect_service}")
+        if not query.strip():
+            report.message = (
+                "the query is empty; say what to grasp, e.g. 'grasp the mug by its handle'"
             )
             return
-        t1 = time.perf_counter()
-        plan = self.plan_from_cloud(detection.cloud)
-        timings["plan"] = (time.perf_counter() - t1) * 1e3
+        if cancelled():
+            self._canceled(report, "nothing was sent to the arm")
+            return
+        detection = self._detect_mask(query, object_name, cancelled)
+        if detection is None:
+            self._canceled(report, "nothing was sent to the arm")
+            return
+        if not detection.success:
+            report.message = f"detection failed: {detection.message}"
+            return
+        if detection.num_masked == 0:
+            report.message = f"nothing on the object affords '{query}' ({detection.message})"
+            return
+        clock.enter("planning", f"{detection.num_masked} masked points")
+        try:
+            plan = self.plan_from_cloud(detection.cloud)
+        except ValueError as exc:
+            report.message = f"the detection's affordance cloud is unusable: {exc}"
+            return
         if plan.grasp_pose is not None:
-            response.grasp_pose.pose = matrix_to_pose(plan.grasp_pose)
-            response.grasp_width = float(plan.width)
+            report.grasp_pose, report.width = plan.grasp_pose, float(plan.width)
             self._marker_pub.publish(self._markers(plan))
+        if cancelled():
+            self._canceled(report, "nothing was sent to the arm")
+            return
         if not plan.success:
-            response.success, response.message = False, f"no grasp ({plan.stage}): {plan.message}"
+            report.message = f"no grasp ({plan.stage}): {plan.message}"
             return
         lifted_before = None if self._truth is None else bool(self._truth.get("lifted"))
-        t2 = time.perf_counter()
-        outcome = execute_pick(self.arm, plan, self.config.pick, replan_lift=self.planner.plan_lift)
-        timings["execute"] = (time.perf_counter() - t2) * 1e3
-        response.success, response.message = outcome.success, f"{outcome.stage}: {outcome.message}"
+        clock.enter("executing", "open")
+
+        def step(name: str) -> None:
+            report.step = name
+            if name != "open":  # entering the stage said so
+                clock.note(name)
+
+        outcome = execute_pick(
+            self.arm,
+            plan,
+            cfg.pick,
+            replan_lift=self._plan_lift,
+            cancelled=cancelled,
+            progress=step,
+        )
+        report.step = outcome.stage
+        if outcome.canceled:
+            report.success, report.canceled = False, True
+            report.message = f"canceled while executing: {outcome.message}"
+            return
+        report.message = f"{outcome.stage}: {outcome.message}"
         if plan.region:
-            response.message += f" (grasp {plan.region})"
-        if outcome.success and self.config.ground_truth_topic:
+            report.message += f" (grasp {plan.region})"
+        if not outcome.success:
+            return
+        clock.enter("verifying", "gripper width and ground truth")
+        if cfg.ground_truth_topic:
             time.sleep(0.3)  # the newest ground truth
             truth = self._truth or {}
             if not (truth.get("held") and truth.get("lifted")) or lifted_before:
-                response.success = False
-                response.message = (
+                report.message = (
                     f"the gripper holds something but the simulator says held={truth.get('held')}, "
                     f"lifted={truth.get('lifted')}"
                 )
+                return
+        report.success, report.stage = True, "done"
+
+    def _fill(self, report: PickReport, out: Any) -> Any:
+        """Copy ``report`` into a Pick action result or Pick service response."""
+        out.success, out.message, out.stage, out.step = (
+            report.success,
+            report.message,
+            report.stage,
+            report.step,
+        )
+        out.grasp_pose = PoseStamped(header=Header(frame_id=self.config.base_frame))
+        if report.grasp_pose is not None:
+            out.grasp_pose.pose = matrix_to_pose(report.grasp_pose)
+        out.grasp_width = float(report.width)
+        out.timings = [StageTiming(stage=k, ms=float(v)) for k, v in report.timings.items()]
+        return out
+
+    def _on_pick(self, request: Pick.Request, response: Pick.Response) -> Pick.Response:
+        return self._fill(self.run_pick(request.query, request.object_name), response)
+
+    def _on_cancel(self, goal_handle) -> CancelResponse:
+        if bytes(goal_handle.goal_id.uuid) == self._active_goal:
+            self._cancel.set()
+            self.arm.interrupt()  # ends the motion's wait at once; the arm holds
+        return CancelResponse.ACCEPT
+
+    def _execute_goal(self, goal_handle) -> PickAction.Result:
+        goal = goal_handle.request
+        result = PickAction.Result()
+        if not self._busy.acquire(blocking=False):
+            goal_handle.abort()
+            return self._fill(PickReport(message=BUSY), result)
+        self._cancel.clear()
+        self._active_goal = bytes(goal_handle.goal_id.uuid)
+
+        def feedback(stage: str, message: str, timings: dict[str, float]) -> None:
+            goal_handle.publish_feedback(
+                PickAction.Feedback(
+                    stage=stage,
+                    message=message,
+                    timings=[StageTiming(stage=k, ms=float(v)) for k, v in timings.items()],
+                )
+            )
+
+        try:
+            report = self._run_locked(
+                goal.query,
+                goal.object_name,
+                lambda: self._cancel.is_set() or goal_handle.is_cancel_requested,
+                feedback,
+            )
+        finally:
+            self._active_goal = None
+            self._busy.release()
+        self._fill(report, result)
+        result.canceled = report.canceled
+        if report.canceled and goal_handle.is_cancel_requested:
+            goal_handle.canceled()
+        elif report.success:
+            goal_handle.succeed()
+        else:
+            goal_handle.abort()
+        return result
+
+    # --- ranked grasps -------------------------------------------------------------------------
+
+    def _on_plan_grasps(
+        self, request: PlanGrasps.Request, response: PlanGrasps.Response
+    ) -> PlanGrasps.Response:
+        t0 = time.perf_counter()
+        timings: dict[str, float] = {}
+        try:
+            self._plan_grasps(request, response, timings)
+        except Exception as exc:  # every request gets an answer
+            self.get_logger().error(f"plan_grasps failed: {exc!r}")
+            response.success, response.message = False, f"plan_grasps failed: {exc}"
         timings["total"] = (time.perf_counter() - t0) * 1e3
+        response.timings = [StageTiming(stage=k, ms=float(v)) for k, v in timings.items()]
+        return response
+
+    def _plan_grasps(
+        self,
+        request: PlanGrasps.Request,
+        response: PlanGrasps.Response,
+        timings: dict[str, float],
+    ) -> None:
+        cfg = self.config
+        count = int(request.count) or cfg.plan_grasps_count
+        if count > MAX_PLAN_GRASPS:
+            response.message = f"count must be at most {MAX_PLAN_GRASPS}, got {request.count}"
+            return
+        cloud = request.cloud
+        has_cloud = bool(cloud.width * cloud.height or cloud.fields or len(cloud.data))
+        if request.query.strip() and has_cloud:
+            response.message = "give a query or an affordance cloud, not both"
+            return
+        if not request.query.strip() and not has_cloud:
+            response.message = (
+                "give a query (e.g. 'grasp the mug by its handle') or an affordance cloud"
+            )
+            return
+        if request.query.strip():
+            t0 = time.perf_counter()
+            detection = self._detect_mask(request.query, request.object_name)
+            timings["detect"] = (time.perf_counter() - t0) * 1e3
+            if not detection.success:
+                response.message = f"detection failed: {detection.message}"
+                return
+            cloud = detection.cloud
+        t0 = time.perf_counter()
+        try:
+            points, mask, scores = self.affordance_arrays(cloud)
+        except ValueError as exc:
+            response.message = f"cannot plan on that affordance cloud: {exc}"
+            return
+        q = self._current_q(1.0)
+        note = ""
+        if q is None:
+            q = np.asarray(PANDA_READY_Q)
+            note = (
+                f"; no joint states on {cfg.arm.joint_states_topic}: IK seeded and trajectories "
+                "checked from the ready pose"
+            )
+        with self._plan_lock:
+            ranking = self.planner.rank(points, mask, q, count, scores)
+        timings["plan"] = (time.perf_counter() - t0) * 1e3
+        self._fill_ranking(ranking, response)
+        response.message += note
+
+    def _fill_ranking(self, ranking: GraspRanking, response: PlanGrasps.Response) -> None:
+        header = Header(frame_id=self.config.base_frame, stamp=self.get_clock().now().to_msg())
+        response.success = bool(ranking.grasps)
+        response.message = ranking.message
+        response.num_candidates = int(ranking.num_candidates)
+        response.grasps = [
+            RankedGrasp(
+                pose=PoseStamped(header=header, pose=matrix_to_pose(g.pose)),
+                width=float(g.width),
+                score=float(g.score),
+                quality=float(g.quality),
+                ik_ok=bool(g.ik_ok),
+                limits_ok=bool(g.limits_ok),
+                joint_positions=[] if g.q_grasp is None else [float(v) for v in g.q_grasp],
+                message=g.message,
+            )
+            for g in ranking.grasps
+        ]
+
+    # --- planning on the topic -----------------------------------------------------------------
 
     def _on_cloud(self, cloud: PointCloud2) -> None:
         if self._busy.locked():
@@ -181,7 +679,10 @@ class GraspNode(Node):
         try:
             plan = self.plan_from_cloud(cloud)
         except ValueError as exc:
-            self.get_logger().warning(f"cannot plan on that affordance cloud: {exc}")
+            self._warn(f"cannot plan on that affordance cloud: {exc}")
+            return
+        except Exception as exc:  # a cloud must never end the node
+            self.get_logger().error(f"planning on ~/affordance_cloud failed: {exc!r}")
             return
         if plan.grasp_pose is not None:
             self._marker_pub.publish(self._markers(plan))
@@ -210,7 +711,7 @@ class GraspNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    run_node(GraspNode, "grasp_node", threads=3, args=args)
+    run_node(GraspNode, "grasp_node", threads=6, args=args)
 
 
 if __name__ == "__main__":

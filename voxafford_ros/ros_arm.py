@@ -6,6 +6,11 @@ the state comes back on ``/joint_states``. ``execute`` validates every trajector
 Franka's limits before anything is published (the interface's contract), then waits until the
 joints settle at the final point. Works with sim_node and with a real controller alike; when the
 controller reports results (sim_node's ``~/trajectory_result``) a rejection ends the wait at once.
+
+:meth:`RosArm.interrupt` (a canceled pick) ends any wait at once: the arm is sent a hold at its
+measured position, which a trajectory controller takes in place of the running trajectory, and
+nothing more is sent until :meth:`RosArm.resume`. Malformed joint states and results are dropped
+with a warning; they never reach the motion code.
 """
 
 from __future__ import annotations
@@ -84,6 +89,7 @@ class RosArm(ArmInterface):
         self._changed = threading.Condition()
         self._results: list[dict] = []
         self._gripper_results: list[dict] = []
+        self._interrupted = False
         self._traj_pub = node.create_publisher(JointTrajectory, config.trajectory_topic, 10)
         self._gripper_pub = node.create_publisher(Float64, config.gripper_topic, 10)
         node.create_subscription(
@@ -104,15 +110,57 @@ class RosArm(ArmInterface):
 
     # --- state ---------------------------------------------------------------------------------
 
+    def _warn(self, text: str) -> None:
+        self.node.get_logger().warning(text, throttle_duration_sec=5.0)
+
     def _on_state(self, msg: JointState) -> None:
+        # A state without the seven arm joints (another publisher on the topic, a hand-only
+        # driver) or with non-finite angles must not replace the last good one.
+        try:
+            arrays = joint_state_to_arrays(msg, ARM_JOINTS)
+        except ValueError as exc:
+            self._warn(f"ignoring a joint state on {self.config.joint_states_topic}: {exc}")
+            return
+        if arrays.positions.shape != (7,) or not np.isfinite(arrays.positions).all():
+            self._warn(
+                f"ignoring a joint state on {self.config.joint_states_topic} without 7 finite "
+                f"arm positions: {arrays.positions.tolist()}"
+            )
+            return
         with self._changed:
             self._state = msg
             self._changed.notify_all()
 
     def _on_result(self, sink: list[dict], msg: String) -> None:
+        try:
+            report = json.loads(msg.data)
+        except ValueError as exc:
+            self._warn(f"ignoring a controller result that is not JSON: {exc}")
+            return
+        if not isinstance(report, dict):
+            self._warn(f"ignoring a controller result that is not a JSON object: {msg.data[:80]!r}")
+            return
         with self._changed:
-            sink.append(json.loads(msg.data))
+            sink.append(report)
             self._changed.notify_all()
+
+    # --- interruption --------------------------------------------------------------------------
+
+    def interrupt(self) -> None:
+        """End the wait for the motion in progress (it holds the arm where it is) and send no
+        motion or gripper command until :meth:`resume`."""
+        with self._changed:
+            self._interrupted = True
+            self._changed.notify_all()
+
+    def resume(self) -> None:
+        """Accept motions again after :meth:`interrupt`."""
+        with self._changed:
+            self._interrupted = False
+
+    @property
+    def interrupted(self) -> bool:
+        return self._interrupted
 
     def wait_for_state(self, timeout_s: float = 10.0) -> bool:
         with self._changed:
@@ -142,6 +190,8 @@ class RosArm(ArmInterface):
     def _execute_checked(self, trajectory: JointTrajectoryData) -> ExecutionResult:
         cfg = self.config
         goal = trajectory.positions[-1]
+        if self._interrupted:
+            return ExecutionResult(False, "interrupted: nothing was sent")
         with self._changed:
             seen = len(self._results)
         msg = arrays_to_joint_trajectory(
@@ -156,7 +206,7 @@ class RosArm(ArmInterface):
         timeout = cfg.timeout_scale * trajectory.duration + cfg.timeout_margin_s
 
         def settled() -> bool:
-            if len(self._results) > seen:
+            if self._interrupted or len(self._results) > seen:
                 return True
             state = self._arrays(ARM_JOINTS)
             return bool(np.abs(state.positions - goal).max() < cfg.settle_tolerance_rad)
@@ -167,6 +217,11 @@ class RosArm(ArmInterface):
             done = self._changed.wait_for(settled, timeout)
             report = self._results[seen] if len(self._results) > seen else None
         elapsed = time.monotonic() - start
+        if self._interrupted:
+            self.stop()
+            return ExecutionResult(
+                False, f"interrupted after {elapsed:.1f} s: the arm holds its position", elapsed
+            )
         if report is not None and not report.get("success", False):
             return ExecutionResult(
                 False, f"the controller refused it: {report.get('message')}", elapsed
@@ -202,21 +257,25 @@ class RosArm(ArmInterface):
 
     def _move_gripper(self, width: float) -> float:
         cfg = self.config
+        if self._interrupted:
+            return self.gripper_width()  # left as it is
         with self._changed:
             seen = len(self._gripper_results)
         self._gripper_pub.publish(Float64(data=float(width)))
         if cfg.gripper_result_topic:
             with self._changed:
                 self._changed.wait_for(
-                    lambda: len(self._gripper_results) > seen, cfg.gripper_timeout_s
+                    lambda: self._interrupted or len(self._gripper_results) > seen,
+                    cfg.gripper_timeout_s,
                 )
-            time.sleep(0.1)  # the joint state after the motion
+            if not self._interrupted:
+                time.sleep(0.1)  # the joint state after the motion
             return self.gripper_width()
         # No result topic: done when the width is reached or stops changing (on the object).
         deadline = time.monotonic() + cfg.gripper_timeout_s
         last, still_since = self.gripper_width(), time.monotonic()
         time.sleep(0.2)
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline and not self._interrupted:
             now = self.gripper_width()
             if abs(now - width) < 5e-4:
                 return now

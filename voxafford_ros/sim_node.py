@@ -6,12 +6,19 @@ Publishes ``/camera_{i}/points`` (organized PointCloud2 in each camera's optical
 QoS) with ``/camera_{i}/camera_info``, ``/joint_states``, and ``~/ground_truth`` (JSON: object
 pose, held, lifted) for tests; writes the cameras' calibration file for affordance_node;
 executes ``trajectory_msgs/JointTrajectory`` from ``trajectory_topic`` (as ros2_control's
-joint_trajectory_controller would) after checking it against Franka's limits, reporting on
-``~/trajectory_result``; takes gripper widths (std_msgs/Float64, metres) on ``gripper_topic``
-(reporting on ``~/gripper_result``);
-``~/reset_scene`` (voxafford_interfaces/srv/ResetScene) places a new object;
-``~/ground_truth_affordance`` answers like ``detect_affordance`` with the true region (for
-testing and benchmarking the robot side without the model).
+joint_trajectory_controller would: a new trajectory replaces the running one, which stops and
+holds) after checking it against Franka's limits, reporting on ``~/trajectory_result``; takes
+gripper widths (std_msgs/Float64, metres) on ``gripper_topic`` (reporting on
+``~/gripper_result``);
+``~/reset_scene`` (voxafford_interfaces/srv/ResetScene) places a new object (one of the five,
+or a user's mesh with its labels) alone or among others (clutter);
+``~/ground_truth_affordance`` answers like ``detect_affordance`` with the true region of the
+object the request names (for testing and benchmarking the robot side without the model).
+
+A user's object at start: ``-p object_mesh:=my_mug.obj -p object_labels:=my_mug.yaml
+-p object_scale:=0.001`` (see :mod:`sim.mesh_objects` for the formats). ``~/ground_truth``
+then judges every grasp strictly: ``strict`` is true when the target is held and lifted with
+both fingers on the region its pick must take (``fingers_on_region``: each finger's share).
 
 All PyBullet work happens on one simulation thread; ROS callbacks hand it commands.
 """
@@ -28,7 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo, JointState, PointCloud2
@@ -41,6 +48,7 @@ from msg_adapters.joints import arrays_to_joint_state, joint_trajectory_to_array
 from msg_adapters.point_cloud2 import create_cloud
 from sim.arm import PyBulletArm
 from sim.cameras import intrinsics, optical_frame, write_calibration_yaml
+from sim.mesh_objects import DECOMPOSITIONS, MeshObjectSpec
 from sim.objects import CATEGORIES
 from sim.world import SimWorld, SimWorldConfig
 from voxafford_core.config import check_choice, check_positive, check_range, param
@@ -52,10 +60,40 @@ from voxafford_ros.runner import run_node
 FINGER_NAMES = ("panda_finger_joint1", "panda_finger_joint2")
 
 
+class _Preempted(Exception):
+    """A newer trajectory arrived while one ran (raised on the simulation thread)."""
+
+
 @dataclass
 class SimNodeConfig:
     object: str = param("mug", description=f"Object placed at start: one of {list(CATEGORIES)}")
     seed: int = param(0, description="Seed of the first object's shape and pose")
+    object_mesh: str = param(
+        "",
+        description="A user's object placed at start instead of 'object': an OBJ, STL, a URDF "
+        "with one visual and one collision mesh, or a region-definition YAML; empty: 'object'",
+    )
+    object_labels: str = param(
+        "",
+        description="Affordance regions of object_mesh in its frame: a region-definition YAML "
+        "or one value per vertex (.npy/.txt); empty: the whole surface",
+    )
+    object_scale: float = param(1.0, description="Metres per unit of object_mesh")
+    object_mass: float = param(0.0, description="Mass of object_mesh (kg); 0: URDF's or 0.2")
+    object_friction: float = param(
+        0.0, description="Lateral friction of object_mesh; 0: the URDF's or world.object_*"
+    )
+    object_name: str = param(
+        "", description="What queries call object_mesh; empty: its labels' category or file name"
+    )
+    object_decomposition: str = param(
+        "vhacd", description=f"Convex decomposition of object_mesh: one of {list(DECOMPOSITIONS)}"
+    )
+    clutter: tuple[str, ...] = param(
+        (),
+        description="Other objects placed around the first one at start: categories or mesh "
+        "files; empty: the object alone",
+    )
     camera_rate_hz: float = param(2.0, description="Camera clouds per simulated second")
     camera_scale: float = param(
         1.0, description="Camera resolution relative to 640x576 (intrinsics scale with it)"
@@ -79,6 +117,14 @@ class SimNodeConfig:
 
     def __post_init__(self) -> None:
         check_choice("SimNodeConfig", "object", self.object, CATEGORIES)
+        check_range("SimNodeConfig", "object_scale", self.object_scale, 1e-5, 1e3)
+        check_range("SimNodeConfig", "object_mass", self.object_mass, 0.0, 20.0)
+        check_range("SimNodeConfig", "object_friction", self.object_friction, 0.0, 10.0)
+        check_choice(
+            "SimNodeConfig", "object_decomposition", self.object_decomposition, DECOMPOSITIONS
+        )
+        if len(self.clutter) > 5:
+            raise ValueError(f"SimNodeConfig.clutter: at most 5 objects, got {len(self.clutter)}")
         check_positive("SimNodeConfig", "camera_rate_hz", self.camera_rate_hz)
         check_range("SimNodeConfig", "camera_scale", self.camera_scale, 0.05, 2.0)
         check_positive("SimNodeConfig", "joint_state_rate_hz", self.joint_state_rate_hz)
@@ -117,6 +163,10 @@ class SimNode(Node):
         self._commands: queue.Queue[tuple[Callable[[], object], queue.Queue]] = queue.Queue()
         self._next_joint = self._next_camera = self._next_truth = 0.0
         self.busy = threading.Event()  # a trajectory or gripper motion is running
+        # Trajectories are numbered as they arrive; the running one stops when a newer exists.
+        self._trajectory_seq = 0
+        self._running_seq: int | None = None
+        self._seq_lock = threading.Lock()
         self._stop = threading.Event()
         # PyBullet (and its EGL context) belongs to the thread that creates it: the simulation
         # thread builds the world and makes every PyBullet call.
@@ -129,8 +179,13 @@ class SimNode(Node):
             raise RuntimeError(f"the simulation did not start: {self._start_error}")
 
         commands = MutuallyExclusiveCallbackGroup()
+        # Reentrant: a new trajectory is received while the running one executes, and replaces it.
         self.create_subscription(
-            JointTrajectory, cfg.trajectory_topic, self._on_trajectory, 10, callback_group=commands
+            JointTrajectory,
+            cfg.trajectory_topic,
+            self._on_trajectory,
+            10,
+            callback_group=ReentrantCallbackGroup(),
         )
         self.create_subscription(
             Float64, cfg.gripper_topic, self._on_gripper, 10, callback_group=commands
@@ -142,8 +197,14 @@ class SimNode(Node):
             self._on_ground_truth_affordance,
             callback_group=MutuallyExclusiveCallbackGroup(),
         )
+        if self._scene_error:
+            self.get_logger().error(
+                f"the start scene could not be placed, the table is empty ({self._scene_error}); "
+                "place an object with ~/reset_scene"
+            )
+        scene = ", ".join(o.name for o in self.world.objects) or "nothing"
         self.get_logger().info(
-            f"simulating a {cfg.object} ({self.world.renderer} renderer, {cam.width}x{cam.height} "
+            f"simulating {scene} ({self.world.renderer} renderer, {cam.width}x{cam.height} "
             f"cameras); calibration written to {self.calibration_path}"
         )
 
@@ -153,7 +214,26 @@ class SimNode(Node):
         cfg = self.config
         self.world = SimWorld(self._world_cfg)
         self.arm = PyBulletArm(self.world)
-        self.world.reset_scene(cfg.object, seed=cfg.seed)
+        # A bad object parameter leaves the table empty (and says why); the node runs on.
+        self._scene_error = ""
+        try:
+            target = (
+                _mesh_spec(
+                    cfg.object_mesh,
+                    cfg.object_labels,
+                    cfg.object_scale,
+                    cfg.object_mass,
+                    cfg.object_friction,
+                    cfg.object_name,
+                    cfg.object_decomposition,
+                )
+                if cfg.object_mesh
+                else cfg.object
+            )
+            clutter = [_clutter_entry(c, cfg.object_decomposition) for c in cfg.clutter]
+            self.world.reset_scene(target, seed=cfg.seed, clutter=clutter)
+        except (ValueError, RuntimeError, OSError) as exc:
+            self._scene_error = str(exc)
         self.calibration_path = cfg.calibration_path()
         self.calibration_path.parent.mkdir(parents=True, exist_ok=True)
         write_calibration_yaml(str(self.calibration_path), self.world.cameras)
@@ -196,6 +276,8 @@ class SimNode(Node):
         return result
 
     def _after_step(self, sim_time: float) -> None:
+        if self._running_seq is not None and self._trajectory_seq > self._running_seq:
+            raise _Preempted()
         try:
             self._publish_due(sim_time)
         except Exception:
@@ -255,16 +337,27 @@ class SimNode(Node):
     def _publish_truth(self, sim_time: float) -> None:
         if self.world.object is None:
             return
-        pose = self.world.object_pose()
+        world = self.world
+        pose = world.object_pose()
+        judgement = world.judge()
         truth = {
-            "object": self.world.object.category,
+            "object": world.object.name,
             "position": pose[:3, 3].round(5).tolist(),
             "rotation": pose[:3, :3].round(5).tolist(),
-            "held": self.world.object_held(),
-            "lifted": self.world.object_lifted(),
+            **judgement.as_dict(),
             "gripper_width": round(self.arm.gripper_width(), 5),
             "sim_time": round(sim_time, 4),
         }
+        if len(world.objects) > 1:
+            truth["objects"] = [
+                {
+                    "name": o.name,
+                    "position": world.object_pose(o)[:3, 3].round(5).tolist(),
+                    "held": world.object_held(o),
+                    "lifted": world.object_lifted(obj=o),
+                }
+                for o in world.objects
+            ]
         self._truth_pub.publish(String(data=json.dumps(truth)))
 
     # --- commands ------------------------------------------------------------------------------
@@ -287,11 +380,23 @@ class SimNode(Node):
             self._report(False, f"trajectory rejected, nothing was sent: {exc}")
             return
 
+        with self._seq_lock:
+            self._trajectory_seq += 1
+            seq = self._trajectory_seq
+
         def run() -> tuple[bool, str]:
+            if self._trajectory_seq > seq:
+                return False, "replaced by a newer trajectory before it started"
+            self._running_seq = seq
             try:
                 result = self.arm.execute(trajectory)
             except TrajectoryLimitError as exc:
                 return False, str(exc)
+            except _Preempted:
+                self.arm.stop()
+                return False, "replaced by a newer trajectory: stopped, holding position"
+            finally:
+                self._running_seq = None
             return result.success, result.message
 
         try:
@@ -328,26 +433,45 @@ class SimNode(Node):
         self._gripper_result_pub.publish(String(data=json.dumps({"width": reached})))
 
     def _on_reset(self, request, response):
-        if request.object not in CATEGORIES:
-            response.success = False
-            response.message = (
-                f"unknown object {request.object!r}; choose one of {list(CATEGORIES)}"
-            )
+        try:
+            if request.mesh:
+                target = _mesh_spec(
+                    request.mesh,
+                    request.labels,
+                    request.scale or 1.0,
+                    request.mass,
+                    request.friction,
+                    request.name,
+                    self.config.object_decomposition,
+                )
+            elif request.object in CATEGORIES:
+                target = request.object
+            else:
+                raise ValueError(
+                    f"unknown object {request.object!r}; choose one of {list(CATEGORIES)} "
+                    "or give a mesh file"
+                )
+            clutter = [_clutter_entry(c, self.config.object_decomposition) for c in request.clutter]
+        except ValueError as exc:
+            response.success, response.message = False, str(exc)
             return response
         pose = (request.x, request.y, request.yaw) if request.use_pose else None
 
         def run():
-            self.world.reset_scene(request.object, pose, seed=int(request.seed))
-            return self.world.object_pose()
+            self.world.reset_scene(target, pose, seed=int(request.seed), clutter=clutter)
+            return [(o.name, self.world.object_pose(o)) for o in self.world.objects]
 
         try:
-            result = self._call(run)
+            placed = self._call(run)
         except Exception as exc:
             response.success, response.message = False, f"reset failed: {exc}"
             return response
         response.success = True
-        response.message = f"placed a {request.object} (seed {request.seed})"
-        response.object_pose = matrix_to_pose(result)
+        names = [name for name, _ in placed]
+        response.message = f"placed {', '.join(names)} (seed {request.seed})"
+        response.object_pose = matrix_to_pose(placed[0][1])
+        response.object_names = names
+        response.object_poses = [matrix_to_pose(t) for _, t in placed]
         self._next_camera = 0.0  # publish the new scene right away
         return response
 
@@ -356,8 +480,16 @@ class SimNode(Node):
         mask: a stand-in for affordance_node that isolates the robot side from the model."""
 
         def run():
-            points = self.world.object_cloud()
-            return points, self.world.affordance_mask(points)
+            world = self.world
+            obj = None
+            if request.object_name:
+                obj = world.find_object(request.object_name)
+                if obj is None:
+                    names = [o.name for o in world.objects]
+                    raise ValueError(f"no object {request.object_name!r} in the scene {names}")
+            obj = obj or world.find_object(request.query) or world.object
+            points = world.object_cloud(obj=obj)
+            return points, world.affordance_mask(points, obj=obj)
 
         try:
             points, mask = self._call(run)
@@ -383,8 +515,40 @@ class SimNode(Node):
         self._thread.join(timeout=10)
 
 
+def _mesh_spec(
+    mesh: str,
+    labels: str,
+    scale: float,
+    mass: float,
+    friction: float,
+    name: str,
+    decomposition: str,
+) -> MeshObjectSpec:
+    """A user's object from node parameters or a reset request (errors: ``ValueError``)."""
+    return MeshObjectSpec(
+        mesh=mesh,
+        labels=labels,
+        scale=float(scale),
+        mass=float(mass),
+        lateral_friction=float(friction),
+        name=name,
+        decomposition=decomposition,
+    )
+
+
+def _clutter_entry(entry: str, decomposition: str) -> str | MeshObjectSpec:
+    """A clutter object: a category name, or a mesh / region-definition file."""
+    if entry in CATEGORIES:
+        return entry
+    if "." in entry or "/" in entry:
+        return MeshObjectSpec(entry, decomposition=decomposition)
+    raise ValueError(
+        f"unknown clutter object {entry!r}; give a category {list(CATEGORIES)} or a file"
+    )
+
+
 def main(args: list[str] | None = None) -> None:
-    run_node(SimNode, "sim_node", threads=2, args=args)
+    run_node(SimNode, "sim_node", threads=3, args=args)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ from rclpy.executors import SingleThreadedExecutor
 
 from msg_adapters.point_cloud2 import cloud_to_xyz
 from voxafford_interfaces.srv import DetectAffordance
-from voxafford_ros.launch import NodeProcesses
+from voxafford_ros.supervisor import NodeProcesses
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "sim_mug"  # tools/make_test_bag.py
 

@@ -138,3 +138,85 @@ def test_trajectory_and_gripper(sim, wait_until) -> None:
 
     grip_pub.publish(Float64(data=0.02))
     assert wait_until(lambda: abs(got["truth"][-1]["gripper_width"] - 0.02) < 0.002, 30)
+
+
+BOX_FACES = (
+    (0, 2, 1), (0, 3, 2), (4, 5, 6), (4, 6, 7), (0, 1, 5), (0, 5, 4),
+    (1, 2, 6), (1, 6, 5), (2, 3, 7), (2, 7, 6), (3, 0, 4), (3, 4, 7),
+)  # fmt: skip
+
+
+def test_reset_scene_with_a_mesh_and_clutter(sim, tmp_path, wait_until) -> None:
+    from voxafford_interfaces.srv import DetectAffordance
+
+    _, probe, got = sim
+    mesh = tmp_path / "thing.obj"
+    # A 4 x 4 x 6 cm block (the body) with a tab on +x (the handle).
+    verts, faces = [], []
+    for lo, hi, group in (
+        ((-0.02, -0.02, 0.0), (0.02, 0.02, 0.06), "body"),
+        ((0.02, -0.005, 0.02), (0.04, 0.005, 0.04), "handle"),
+    ):
+        base = len(verts)
+        verts += [(x, y, z) for z in (lo[2], hi[2]) for y, x in (
+            (lo[1], lo[0]), (lo[1], hi[0]), (hi[1], hi[0]), (hi[1], lo[0]))]  # fmt: skip
+        faces.append(f"o {group}")
+        for a, b, c in BOX_FACES:
+            faces.append(f"f {base + a + 1} {base + b + 1} {base + c + 1}")
+    mesh.write_text("".join(f"v {x} {y} {z}\n" for x, y, z in verts) + "\n".join(faces) + "\n")
+    labels = tmp_path / "thing.yaml"
+    labels.write_text(
+        "category: mug\nhandle_affordances: [grasp]\naffordances:\n  grasp:\n    - part: handle\n"
+    )
+    reset = probe.create_client(ResetScene, "/sim_node/reset_scene")
+    truth_client = probe.create_client(DetectAffordance, "/sim_node/ground_truth_affordance")
+    assert reset.wait_for_service(timeout_sec=10)
+
+    def call(client, request):
+        future = client.call_async(request)
+        assert wait_until(future.done, timeout_s=120)
+        return future.result()
+
+    reply = call(
+        reset,
+        ResetScene.Request(
+            mesh=str(mesh), labels=str(labels), name="jug", mass=0.1, clutter=["fruit"], seed=2
+        ),
+    )
+    assert reply.success, reply.message
+    assert list(reply.object_names) == ["jug", "fruit"] and len(reply.object_poses) == 2
+    assert wait_until(lambda: got["truth"] and "objects" in got["truth"][-1])
+    truth = got["truth"][-1]
+    assert truth["object"] == "jug" and [o["name"] for o in truth["objects"]] == ["jug", "fruit"]
+    assert truth["strict"] is False and truth["fingers_on_region"] == [0.0, 0.0]
+    jug = call(truth_client, DetectAffordance.Request(query="pick up the jug by its handle"))
+    fruit = call(truth_client, DetectAffordance.Request(query="grab it", object_name="fruit"))
+    assert jug.success and fruit.success, (jug.message, fruit.message)
+    jug_xyz = cloud_to_xyz(jug.cloud, copy=True)
+    fruit_xyz = cloud_to_xyz(fruit.cloud, copy=True)
+    assert 0 < jug.num_masked < 0.5 * len(jug_xyz)  # the tab only
+    assert fruit.num_masked > 0.9 * len(fruit_xyz)  # a fruit anywhere
+    assert np.linalg.norm(jug_xyz.mean(axis=0) - fruit_xyz.mean(axis=0)) > 0.04
+    missing = call(truth_client, DetectAffordance.Request(query="x", object_name="teapot"))
+    assert not missing.success and "no object 'teapot'" in missing.message
+    bad = call(reset, ResetScene.Request(mesh=str(tmp_path / "none.obj")))
+    assert not bad.success and "does not exist" in bad.message
+
+
+def test_a_bad_object_mesh_leaves_the_table_empty(ros_context, tmp_path) -> None:
+    node = SimNode(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter("camera_scale", value=0.25),
+            Parameter("real_time_factor", value=0.0),
+            Parameter("calibration_file", value=str(tmp_path / "cameras.yaml")),
+            Parameter("world.renderer", value="tiny"),
+            Parameter("object_mesh", value=str(tmp_path / "missing.obj")),
+        ],
+    )
+    try:
+        assert node.world.objects == [] and node.world.object is None
+        assert "does not exist" in node._scene_error and "missing.obj" in node._scene_error
+    finally:
+        node.close()
+        node.destroy_node()

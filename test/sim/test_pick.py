@@ -30,6 +30,8 @@ def test_mug_is_picked_by_its_handle(world, planner):
     assert outcome.success, outcome.message
     assert world.object_held() and world.object_lifted(0.08)
     assert 0.008 < outcome.final_width < 0.03  # fingers on the handle, not the body
+    verdict = world.judge()
+    assert verdict.strict and min(verdict.fractions) > 0.5, verdict
 
 
 @pytest.mark.slow

@@ -132,6 +132,9 @@ class CandidateConfig:
             "CandidateConfig", "min_antipodal_fraction", self.min_antipodal_fraction, 0.0, 1.0
         )
         check_range("CandidateConfig", "min_contact_points", self.min_contact_points, 1, 10_000)
+        check_range("CandidateConfig", "max_collision_points", self.max_collision_points, 0, 10_000)
+        # Normal estimation fits a plane to the neighbours (Open3D crashes on fewer than one).
+        check_range("CandidateConfig", "normal_max_nn", self.normal_max_nn, 3, 1000)
         check_range("CandidateConfig", "max_candidates", self.max_candidates, 1, 10_000)
         check_range("CandidateConfig", "min_linearity", self.min_linearity, 0.0, 1.0)
         check_range("CandidateConfig", "voxel_size", self.voxel_size, 0.0, 0.05)

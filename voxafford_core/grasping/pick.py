@@ -9,6 +9,11 @@ the planned lift then no longer starts where the arm is and the arm refuses it. 
 ``replan_lift`` function (:meth:`GraspPlanner.plan_lift`) the lift is planned again from the
 arm's state when it moved less than ``PickConfig.max_replan_gap_rad``; the new lift is checked
 like any other trajectory.
+
+A ``cancelled`` function stops a pick between its motions, and after a motion whose wait the
+arm cut short when the caller cancelled (as ``RosArm.interrupt`` does): the arm holds where it
+is and the gripper is left as it is, open before the grasp and closing or closed on the object
+once it was told to close (it is never opened again: it may hold the object).
 """
 
 from __future__ import annotations
@@ -57,6 +62,7 @@ class PickOutcome:
     message: str
     grasp_width: float = 0.0
     final_width: float = 0.0
+    canceled: bool = False
 
 
 def execute_pick(
@@ -65,25 +71,67 @@ def execute_pick(
     config: PickConfig | None = None,
     *,
     replan_lift: Callable[[np.ndarray], JointTrajectoryData | str] | None = None,
+    cancelled: Callable[[], bool] | None = None,
+    progress: Callable[[str], None] | None = None,
 ) -> PickOutcome:
     """Run ``plan`` on ``arm``. Never raises for a fault; the arm is left holding still.
 
     ``replan_lift(q) -> trajectory or reason`` re-plans the lift when closing moved the arm
-    (see the module docstring); without it such a lift is refused by the arm."""
+    (see the module docstring); without it such a lift is refused by the arm. ``cancelled()``
+    is asked before each motion and after each one; when it says True the pick stops there
+    (``canceled=True``, ``stage`` the motion it stopped in). ``progress(step)`` is called as
+    each motion starts: open, approach, grasp, lift."""
     cfg = config or PickConfig()
     if not plan.success or plan.approach is None or plan.lift is None:
         arm.stop()
         return PickOutcome(False, plan.stage or "plan", f"nothing sent: {plan.message}")
+
+    def stopped(step: str, width: float | None = None) -> PickOutcome | None:
+        """The canceled outcome when ``cancelled()`` says so; ``width`` once the gripper was
+        told to close."""
+        if cancelled is None or not cancelled():
+            return None
+        arm.stop()
+        if width is None:
+            gripper = "the gripper stays open"
+        elif step == "grasp":
+            gripper = f"the gripper is left closing on the object ({width * 1000:.1f} mm)"
+        else:
+            gripper = f"the gripper stays closed on the object ({width * 1000:.1f} mm)"
+        return PickOutcome(
+            False,
+            step,
+            f"canceled during the {step}: the arm holds its position, {gripper}",
+            width or 0.0,
+            width or 0.0,
+            canceled=True,
+        )
+
+    def starting(step: str) -> None:
+        if progress is not None:
+            progress(step)
+
+    if (out := stopped("open")) is not None:
+        return out
+    starting("open")
     arm.open_gripper()
+    if (out := stopped("open")) is not None:
+        return out
+    starting("approach")
     try:
         result = arm.execute(plan.approach)
     except TrajectoryLimitError as exc:
         arm.stop()
         return PickOutcome(False, "approach", str(exc))
+    if (out := stopped("approach")) is not None:
+        return out
     if not result.success:
         arm.stop()
         return PickOutcome(False, "approach", result.message)
+    starting("grasp")
     width = arm.close_gripper(0.0, cfg.grasp_force)
+    if (out := stopped("grasp", width)) is not None:
+        return out
     if width < cfg.min_grasp_width:
         arm.stop()
         return PickOutcome(
@@ -121,11 +169,16 @@ def execute_pick(
                 arm.gripper_width(),
             )
         lift = replanned
+    if (out := stopped("lift", width)) is not None:
+        return out
+    starting("lift")
     try:
         result = arm.execute(lift)
     except TrajectoryLimitError as exc:
         arm.stop()
         return PickOutcome(False, "lift", str(exc), width, arm.gripper_width())
+    if (out := stopped("lift", width)) is not None:
+        return out
     final = arm.gripper_width()
     if not result.success:
         arm.stop()

@@ -114,6 +114,41 @@ class GraspPlan:
     region: str = ""
 
 
+@dataclass
+class RankedGrasp:
+    """One grasp of :meth:`GraspPlanner.rank`, checked but not executed.
+
+    ``pose (4, 4)`` is the TCP in the base frame (with the finger order IK reached, when it
+    did), ``width`` the expected contact width (m), ``score`` and ``quality`` the candidate's
+    ranking score and antipodal quality. ``ik_ok``: the pre-grasp, grasp and lift are reachable
+    along straight lines within Franka's joint position limits. ``limits_ok``: the approach
+    from the current state and the lift pass :func:`check_limits` (False when IK failed, as
+    there was nothing to check). ``q_grasp (7,)`` is the arm at the grasp, None when IK failed.
+    """
+
+    pose: np.ndarray
+    width: float
+    score: float
+    quality: float
+    ik_ok: bool
+    limits_ok: bool
+    message: str
+    q_grasp: np.ndarray | None = None
+
+
+@dataclass
+class GraspRanking:
+    """Outcome of :meth:`GraspPlanner.rank`: ``grasps`` best first (at most ``count``),
+    ``num_candidates`` found in all, ``region`` as in :class:`GraspPlan`, ``timings`` in
+    seconds per stage. ``message`` says why there is no grasp when ``grasps`` is empty."""
+
+    grasps: list[RankedGrasp]
+    message: str
+    num_candidates: int = 0
+    region: str = ""
+    timings: dict[str, float] = field(default_factory=dict)
+
+
 class GraspPlanner:
     """Plans a grasp of the masked region of an object cloud, from the arm's current state."""
 
@@ -228,6 +263,104 @@ class GraspPlanner:
         if tried:
             plan.message += f"; none either on the wider region ({', '.join(tried)})"
         return plan
+
+    def rank(
+        self,
+        points: np.ndarray,
+        mask: np.ndarray,
+        current_q: np.ndarray,
+        count: int,
+        scores: np.ndarray | None = None,
+    ) -> GraspRanking:
+        """The ``count`` best grasp candidates on ``mask``, each checked with IK and the joint
+        limits from ``current_q (7,)`` as :meth:`plan` would check it, none executed.
+
+        ``points (N, 3)`` in the base frame, ``mask (N,)`` bool. With ``scores (N,)``, a mask
+        that admits no candidate is widened as in :meth:`plan_scored`. Candidates are ranked by
+        their score alone; whether IK and the limits pass is reported, not used to reorder.
+        """
+        cfg = self.config
+        if int(count) < 1:
+            raise ValueError(f"count must be at least 1, got {count}")
+        current_q = np.asarray(current_q, dtype=float).reshape(-1)
+        if current_q.shape != (7,) or not np.isfinite(current_q).all():
+            raise ValueError(f"current_q must be 7 finite joint positions, got {current_q.shape}")
+        points = np.asarray(points, dtype=float)
+        mask = np.asarray(mask, dtype=bool).reshape(-1)
+        if points.ndim != 2 or points.shape[1] != 3 or points.shape[0] != mask.shape[0]:
+            raise ValueError(
+                "points must be (N, 3) with a mask of N entries; "
+                f"got {points.shape} and {mask.shape}"
+            )
+        if scores is not None:
+            scores = np.nan_to_num(np.asarray(scores, dtype=float).reshape(-1), nan=0.0)
+            if scores.shape != mask.shape:
+                raise ValueError(f"scores has {scores.shape[0]} entries for {mask.shape[0]} points")
+        timings: dict[str, float] = {}
+        if int(mask.sum()) == 0 and scores is None:
+            return GraspRanking([], "no grasp found: the affordance mask is empty")
+        t0 = time.perf_counter()
+        cands, stats = generate_candidates(points, mask, cfg.candidates)
+        region, note = mask, ""
+        if not cands and scores is not None:
+            for t in sorted(cfg.fallback_thresholds, reverse=True):
+                wider = region | (scores >= t)
+                if wider.sum() == region.sum():
+                    continue
+                region = wider
+                cands, stats = generate_candidates(points, region, cfg.candidates)
+                if cands:
+                    note = (
+                        f"on the {int(region.sum())} points scoring >= {t:g}: the "
+                        f"{int(mask.sum())} masked points had no grasp"
+                    )
+                    break
+        timings["candidates"] = time.perf_counter() - t0
+        if not cands:
+            return GraspRanking(
+                [],
+                f"no grasp found on the {int(region.sum())} region points: {stats.summary()}",
+                timings=timings,
+            )
+        t0 = time.perf_counter()
+        grasps = []
+        for cand in cands[: int(count)]:
+            attempt = self._plan_candidate(cand, current_q)
+            base = dict(
+                width=float(cand.width), score=float(cand.score), quality=float(cand.quality)
+            )
+            if isinstance(attempt, GraspPlan):
+                grasps.append(
+                    RankedGrasp(
+                        pose=attempt.grasp_pose,
+                        ik_ok=True,
+                        limits_ok=True,
+                        message="IK and joint limits pass",
+                        q_grasp=attempt.q_grasp,
+                        **base,
+                    )
+                )
+                continue
+            kind, reason = attempt
+            # A limits failure comes after IK has passed for pre-grasp, grasp and lift.
+            grasps.append(
+                RankedGrasp(
+                    pose=cand.pose.copy(),
+                    ik_ok=kind == "limits",
+                    limits_ok=False,
+                    message=reason,
+                    **base,
+                )
+            )
+        timings["ik_and_trajectory"] = time.perf_counter() - t0
+        feasible = sum(g.ik_ok and g.limits_ok for g in grasps)
+        message = (
+            f"{len(grasps)} of {len(cands)} grasp candidates checked, {feasible} pass IK and "
+            "the joint limits"
+        )
+        if note:
+            message += f" ({note})"
+        return GraspRanking(grasps, message, len(cands), note, timings)
 
     def plan_lift(self, current_q: np.ndarray) -> JointTrajectoryData | str:
         """A checked lift straight up by ``lift_height`` from ``current_q (7,)``, or the reason

@@ -1,23 +1,34 @@
-"""Start the project's nodes as processes, as ``ros2 run`` (or a launch file) would.
+"""Start the project's nodes as processes, as ``ros2 run`` or ``ros2 launch`` would.
 
 ``launch``/``launch_ros`` are not installable from PyPI, so the demo, the pick benchmark and the
-end-to-end tests use this small stand-in: each node runs from its ament-index executable in its
-own process group, logging to a file, and is stopped with SIGINT (then SIGKILL after a grace
-period).
+end-to-end tests use this small supervisor: each node runs from its ament-index executable in
+its own process group, logging to a file, and is stopped with SIGINT (then SIGKILL after a grace
+period). :meth:`NodeProcesses.start_described` starts a node of a :mod:`voxafford_ros.system`
+as the installed launch files do: the same parameter files, then the launch arguments' values.
+
+    python -m voxafford_ros.supervisor affordance calibration_file:=cameras.yaml
+    python -m voxafford_ros.supervisor demo --show-args
+
+start a whole system as ``ros2 launch voxafford_ros <system>.launch.py NAME:=VALUE`` would.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import signal
 import subprocess
+import sys
 import time
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
+import yaml
 from ament_index_python.packages import get_package_prefix
 
-PACKAGE = "voxafford_ros"
+from voxafford_ros.system import PACKAGE, SYSTEMS, System, config_dir, nested
 
 
 def executable(name: str, package: str = PACKAGE) -> str:
@@ -36,17 +47,54 @@ class NodeProcesses:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.procs: dict[str, subprocess.Popen] = {}
 
-    def start(self, name: str, *params: str) -> subprocess.Popen:
-        """Start node ``name`` with ``params`` like ``"object:=mug"``."""
+    def start(
+        self,
+        name: str,
+        *params: str,
+        params_files: tuple[str | Path, ...] = (),
+        remappings: tuple[tuple[str, str], ...] = (),
+    ) -> subprocess.Popen:
+        """Start node ``name`` with its ``params_files`` (later ones win), then ``params`` like
+        ``"object:=mug"`` (which win over the files) and topic ``remappings``."""
         args = [executable(name), "--ros-args"]
+        for f in params_files:
+            args += ["--params-file", str(f)]
         for p in params:
             args += ["-p", p]
+        for source, target in remappings:
+            args += ["-r", f"{source}:={target}"]
         with open(self.log_dir / f"{name}.log", "w") as log:
             proc = subprocess.Popen(
                 args, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
             )
         self.procs[name] = proc
         return proc
+
+    def start_described(
+        self, system: System, node: str, values: Mapping[str, Any], *params: str
+    ) -> subprocess.Popen:
+        """Start ``node`` of ``system`` as its launch file does: its parameter files from the
+        installed config folder, then what the arguments' ``values`` (from
+        :meth:`System.argument_values`) set on it, then ``params``."""
+        description = system.node(node)
+        configs = config_dir()
+        files: list[Path] = [configs / f for f in description.params_files]
+        for f in files:
+            if not f.is_file():
+                raise FileNotFoundError(f"{f} is missing; run `make setup`")
+        from_arguments = system.node_parameters(node, values)
+        if from_arguments:
+            generated = self.log_dir / f"{node}.arguments.yaml"
+            generated.write_text(
+                yaml.safe_dump({node: {"ros__parameters": nested(from_arguments)}})
+            )
+            files.append(generated)
+        return self.start(
+            description.executable,
+            *params,
+            params_files=tuple(files),
+            remappings=description.remappings,
+        )
 
     def check(self) -> None:
         """Raise ``RuntimeError`` with the log's tail if a node has exited."""
@@ -125,25 +173,27 @@ class SimPickSession:
         self._region = self.node.create_client(
             DetectAffordance, "/sim_node/ground_truth_affordance"
         )
+        system = SYSTEMS["demo"]  # what `ros2 launch voxafford_ros demo.launch.py` starts
+        values = system.argument_values(
+            {
+                "object": object,
+                "seed": str(seed),
+                "camera_scale": str(camera_scale),
+                # the file sim_node writes (config/sim_cameras.yaml for the default cameras)
+                "calibration_file": str(calibration),
+                "detect_service": detect_service,
+            },
+            config_dir(),
+        )
         try:
-            self.procs.start(
-                "sim_node",
-                f"object:={object}",
-                f"seed:={seed}",
-                "real_time_factor:=0.0",
-                f"camera_scale:={camera_scale}",
-                f"calibration_file:={calibration}",
+            self.procs.start_described(
+                system, "sim_node", values, f"calibration_file:={calibration}"
             )
             deadline = time.monotonic() + start_timeout_s
             while not calibration.is_file():  # written once the scene stands
                 self._wait_step(deadline, "sim_node to write its calibration")
-            self.procs.start(
-                "affordance_node",
-                f"perception.calibration_file:={calibration}",
-                "perception.max_cloud_age_s:=2.0",  # simulated cameras render at a few Hz
-                *model,
-            )
-            self.procs.start("grasp_node", f"detect_service:={detect_service}", *grasp_params)
+            self.procs.start_described(system, "affordance_node", values, *model)
+            self.procs.start_described(system, "grasp_node", values, *grasp_params)
             for client in (self._reset, self._detect, self._pick):
                 while not client.wait_for_service(timeout_sec=0.5):
                     self._wait_step(deadline, f"{client.srv_name}")
@@ -220,3 +270,79 @@ class SimPickSession:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def launch(
+    system: System, overrides: Mapping[str, str], log_dir: Path, *, poll_s: float = 0.5
+) -> int:
+    """Start every node of ``system`` with the arguments ``overrides`` (``{name: text}``) and
+    supervise them until SIGINT or SIGTERM, or until a node exits; then stop them all.
+
+    Returns 0 when every node stopped cleanly, 1 when one exited by itself or failed to stop.
+    """
+    values = system.argument_values(overrides, config_dir())
+    procs = NodeProcesses(log_dir)
+
+    def terminate(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, terminate)
+    failed = False
+    try:
+        for node in system.nodes:
+            procs.start_described(system, node.name, values)
+        print(f"{system.name}: started {[n.name for n in system.nodes]}; logs in {log_dir}")
+        while True:
+            procs.check()
+            time.sleep(poll_s)
+    except KeyboardInterrupt:
+        pass
+    except RuntimeError as exc:  # a node exited
+        print(f"error: {exc}", file=sys.stderr)
+        failed = True
+    finally:
+        codes = procs.stop()
+        signal.signal(signal.SIGTERM, previous)
+    print(f"{system.name}: stopped, exit codes {codes}")
+    return 1 if failed or any(codes.values()) else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m voxafford_ros.supervisor demo object:=pan``: what
+    ``ros2 launch voxafford_ros demo.launch.py object:=pan`` starts, where ``launch`` is not
+    installed (the same description, :mod:`voxafford_ros.system`)."""
+    parser = argparse.ArgumentParser(
+        prog="python -m voxafford_ros.supervisor",
+        description="Start a system's nodes as `ros2 launch voxafford_ros <system>.launch.py` "
+        "does, and stop them on Ctrl-C",
+    )
+    parser.add_argument("system", choices=sorted(SYSTEMS))
+    parser.add_argument("arguments", nargs="*", metavar="NAME:=VALUE", help="launch arguments")
+    parser.add_argument("--show-args", action="store_true", help="list the arguments and exit")
+    parser.add_argument(
+        "--log-dir", type=Path, default=None, help="default: $ROS_HOME/log/voxafford_<system>"
+    )
+    args = parser.parse_args(argv)
+    system = SYSTEMS[args.system]
+    if args.show_args:
+        for arg in system.arguments:
+            print(f"{arg.name}:={arg.resolved_default(config_dir())!r} ({arg.type})")
+            print(f"    {arg.description}")
+        return 0
+    overrides = {}
+    for text in args.arguments:
+        name, sep, value = text.partition(":=")
+        if not sep:
+            parser.error(f"expected NAME:=VALUE, got {text!r}")
+        overrides[name] = value
+    home = Path(os.environ.get("ROS_HOME") or Path.home() / ".ros")
+    log_dir = args.log_dir or home / "log" / f"voxafford_{system.name}"
+    try:
+        return launch(system, overrides, log_dir)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

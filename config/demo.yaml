@@ -1,0 +1,14 @@
+# The closed-loop pick in simulation: `ros2 launch voxafford_ros demo.launch.py [object:=pan]`,
+# and `make demo` (voxafford_ros.supervisor), which start the same nodes with these files.
+# affordance_node reads config/affordance.yaml first, then its section here.
+sim_node:
+  ros__parameters:
+    real_time_factor: 0.0      # simulate as fast as the CPU allows
+    camera_rate_hz: 2.0        # camera clouds per simulated second
+affordance_node:
+  ros__parameters:
+    perception:
+      max_cloud_age_s: 2.0     # the simulated cameras render a few clouds a second
+grasp_node:
+  ros__parameters:
+    ground_truth_topic: /sim_node/ground_truth  # verify the lift with the simulator's truth
