@@ -429,3 +429,19 @@ def test_cancel_while_detecting_sends_nothing(rig) -> None:
     assert "nothing was sent to the arm" in result.result.message
     assert [f.stage for f in feedback] == ["detecting"]
     rig.alive()
+
+
+def test_a_failed_pick_after_a_good_one_is_reported(rig, monkeypatch) -> None:
+    """Picks that alternate between success and failure are each answered: the outcome is
+    logged at its own severity without ending the node."""
+    outcomes = iter([True, False, True])
+
+    def fake_pick(query, object_name, report, clock, cancelled) -> None:
+        report.success = next(outcomes)
+        report.message = "lifted" if report.success else "nothing in the gripper"
+
+    monkeypatch.setattr(rig.node, "_pick", fake_pick)
+    reports = [rig.node.run_pick("grasp the box") for _ in range(3)]
+    assert [r.success for r in reports] == [True, False, True]
+    assert [r.message for r in reports] == ["lifted", "nothing in the gripper", "lifted"]
+    rig.alive()
