@@ -34,7 +34,16 @@ setup(
         include=["voxafford_core*", "msg_adapters*", "voxafford_ros*", "sim*"],
     ),
     # The shipped checkpoint lives in a data folder, not a package: name it explicitly.
-    package_data={"voxafford_core": ["checkpoints/*/*.json", "checkpoints/*/*.safetensors"]},
+    package_data={
+        "voxafford_core": [
+            "checkpoints/*/*.json",
+            "checkpoints/*/*.safetensors",
+            # Held-out evaluation data: natural-language queries and the labelled real meshes.
+            "data/heldout/*.json",
+            "data/heldout/real/*",
+            "data/heldout/real/*/*",
+        ]
+    },
     include_package_data=True,
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),

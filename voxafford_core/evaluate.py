@@ -1,12 +1,17 @@
 """Evaluate a VoxAfford checkpoint with the OpenAD protocol and the paper's metrics.
 
-    python -m voxafford_core.evaluate [--checkpoint DIR] --data DIR --split open|closed
-        --view full|partial [--queries FILE] [--out FILE] [--records FILE] [--renders DIR]
+    python -m voxafford_core.evaluate [--checkpoint DIR] --data DIR --split open|closed|ood
+        --view full|partial [--queries FILE|natural] [--out FILE] [--records FILE]
+        [--renders DIR]
 
 ``--data`` is a data root with ``openad/`` (and, when present, ``affordancenet/``) files of held-out
 shapes, e.g. ``python -m voxafford_core.data.generate --seed 1000 --val-fraction 1``; the OpenAD
 evaluation split ``val`` is read. ``--split open`` asks with OpenAD's open-vocabulary names
-(``grab``, ``accommodate``, ...), never seen in training; ``closed`` with the canonical names.
+(``grab``, ``accommodate``, ...), never seen in training; ``closed`` with the canonical names;
+``ood`` with the canonical names too, but only about the out-of-distribution pairs
+(:data:`~voxafford_core.data.affordances.OOD_PAIRS`, which ``TrainConfig.hold_out_ood`` keeps
+out of training): its instances are exactly those pairs, its class level the clouds of their
+categories.
 
 Every cloud is set as the predictor's scene once and asked about all 18 affordances:
 
@@ -17,31 +22,61 @@ Every cloud is set as the predictor's scene once and asked about all 18 affordan
   that affordance's own soft score >= 0.5 (AffordanceNet-format files; the OpenAD label where
   they are absent), the prediction ``score > 0.4``; mIoU^i, mAcc^i, mPrec^i, mRec^i, mAP50^i.
 
-``--queries FILE``: JSON mapping an affordance name (canonical or open-set) to the phrase, or list
-of phrases, to ask instead of the templated instruction; ``{object}`` in a phrase becomes the
-object's name. With several phrases the scores are averaged.
+``--queries FILE``, in one of two forms:
+
+- a query set, ``{"queries": [{"text", "category", "affordance", "family", ...}, ...]}`` (or the
+  bare list), as the natural-language held-out set ``voxafford_core/data/heldout/
+  natural_queries.json`` (``--queries natural``): each (cloud, affordance) instance is asked
+  with one of the set's phrasings for its category and affordance, chosen by a generator seeded
+  with ``(--seed, the cloud's place in the data set, the affordance)`` as the templates are; an
+  affordance the category does not carry (asked for the class level only) takes a phrasing of
+  that affordance that names neither an object nor a part. The metrics also come per family;
+- a mapping from an affordance name (canonical or open-set) to the phrase, or list of phrases,
+  to ask instead of the templated instruction; ``{object}`` in a phrase becomes the object's
+  name. With several phrases the scores are averaged.
+
+Beside the model, every table and the JSON give the all-positive baseline on the same
+instances and clouds: every point of the object positive for each queried affordance
+(:func:`voxafford_core.metrics.all_positive_masks`), and the model's margin over it.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from voxafford_core.data.affordances import AFFORDANCES, OPENAD_CLASSES, OPENAD_OPEN_NAMES
+from voxafford_core.data.affordances import (
+    AFFORDANCES,
+    CATEGORY_AFFORDANCES,
+    OOD_PAIRS,
+    OPENAD_CLASSES,
+    OPENAD_OPEN_NAMES,
+)
 from voxafford_core.data.instructions import make_instruction, object_phrase, unname_object
 from voxafford_core.data.readers import read_affordancenet, read_openad
-from voxafford_core.metrics import NONE_CLASS, ClassMetrics, InstanceMetrics
+from voxafford_core.metrics import (
+    NONE_CLASS,
+    ClassMetrics,
+    InstanceMetrics,
+    all_positive_masks,
+)
 
 PRED_THRESHOLD = 0.4
 """3D-ADLLM's mask threshold on the sigmoid score."""
 
 SPLIT_FILE = "val"
 """OpenAD ships train and val; val is its evaluation split."""
+
+SPLITS = ("open", "closed", "ood")
+"""Evaluation splits: the vocabulary asked with, and for ``ood`` the pairs asked about."""
+
+NATURAL_QUERIES = Path(__file__).parent / "data" / "heldout" / "natural_queries.json"
+"""The natural-language held-out query set (``--queries natural``)."""
 
 
 @dataclass
@@ -73,9 +108,17 @@ def _openad_dir(root: Path) -> Path:
     )
 
 
-def load_clouds(data_dir: str | Path, view: str, *, max_clouds: int = 0) -> list[EvalCloud]:
+def load_clouds(
+    data_dir: str | Path,
+    view: str,
+    *,
+    max_clouds: int = 0,
+    categories: Collection[str] | None = None,
+) -> list[EvalCloud]:
     """The evaluation clouds of ``view`` ('full' or 'partial') under ``data_dir``; with
-    ``max_clouds``, an evenly spaced subset of that many."""
+    ``categories``, only theirs; with ``max_clouds``, an evenly spaced subset of that many
+    (after the category filter). A cloud's ``position`` is its place among all clouds of the
+    view, whatever the filter and the subset."""
     if view not in ("full", "partial"):
         raise ValueError(f"view must be 'full' or 'partial', got {view!r}")
     root = Path(data_dir)
@@ -102,6 +145,10 @@ def load_clouds(data_dir: str | Path, view: str, *, max_clouds: int = 0) -> list
         )
     if not out:
         raise ValueError(f"no {view} clouds found under {root}")
+    if categories is not None:
+        out = [c for c in out if c.category in set(categories)]
+        if not out:
+            raise ValueError(f"no {view} clouds of {sorted(categories)} under {root}")
     if max_clouds and max_clouds < len(out):
         # Evenly spaced, so a subset still covers every category (files are sorted by category).
         keep = np.linspace(0, len(out) - 1, max_clouds).round().astype(int)
@@ -109,11 +156,96 @@ def load_clouds(data_dir: str | Path, view: str, *, max_clouds: int = 0) -> list
     return out
 
 
-def load_queries(path: str | Path | None) -> dict[str, list[str]]:
-    """``--queries`` JSON as {canonical affordance: [phrases]}; open-set keys are translated."""
+@dataclass(frozen=True)
+class Query:
+    """One phrasing of a query set: ``text`` asks for ``affordance`` (canonical) on a
+    ``category`` object; ``family`` is its kind (imperative, question, indirect, ...);
+    ``names_object`` / ``names_part``: whether it names the object / the part."""
+
+    text: str
+    category: str
+    affordance: str
+    family: str = ""
+    names_object: bool = True
+    names_part: bool = False
+
+
+@dataclass(frozen=True)
+class QuerySet:
+    """Phrasings per (category, affordance); see ``--queries`` in the module docstring."""
+
+    queries: tuple[Query, ...]
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        pairs: dict[tuple[str, str], list[Query]] = {}
+        generic: dict[str, list[Query]] = {}
+        for q in self.queries:
+            pairs.setdefault((q.category, q.affordance), []).append(q)
+            if not q.names_object and not q.names_part:
+                generic.setdefault(q.affordance, []).append(q)
+        object.__setattr__(self, "_pairs", pairs)
+        object.__setattr__(self, "_generic", generic)
+
+    def choices(self, category: str, affordance: str, *, name_object: bool = True) -> list[Query]:
+        """The phrasings that may ask for ``affordance`` on a ``category`` cloud: the pair's
+        own, else those of the affordance that name neither object nor part; without
+        ``name_object``, only phrasings that leave the object unnamed."""
+        own = self._pairs.get((category, affordance), [])  # type: ignore[attr-defined]
+        if not name_object:
+            own = [q for q in own if not q.names_object]
+        return own or self._generic.get(affordance, [])  # type: ignore[attr-defined]
+
+
+def _parse_query_set(data: list, path: Path) -> QuerySet:
+    open_to_closed = dict(zip(OPENAD_OPEN_NAMES, OPENAD_CLASSES))
+    out = []
+    for n, entry in enumerate(data):
+        where = f"{path}: query {n}"
+        if not isinstance(entry, dict) or not {"text", "category", "affordance"} <= set(entry):
+            raise ValueError(f"{where} must be an object with text, category and affordance")
+        text, category = entry["text"], entry["category"]
+        affordance = open_to_closed.get(entry["affordance"], entry["affordance"])
+        if not isinstance(text, str) or not text.strip():
+            raise ValueError(f"{where}: text must be a non-empty string, got {text!r}")
+        if category not in CATEGORY_AFFORDANCES:
+            raise ValueError(
+                f"{where}: unknown category {category!r}; use one of {list(CATEGORY_AFFORDANCES)}"
+            )
+        if affordance not in CATEGORY_AFFORDANCES[category]:
+            raise ValueError(
+                f"{where}: a {category} does not carry {entry['affordance']!r}; its "
+                f"affordances are {list(CATEGORY_AFFORDANCES[category])}"
+            )
+        out.append(
+            Query(
+                text,
+                category,
+                affordance,
+                str(entry.get("family", "")),
+                bool(entry.get("names_object", True)),
+                bool(entry.get("names_part", False)),
+            )
+        )
+    if not out:
+        raise ValueError(f"{path} holds no queries")
+    return QuerySet(tuple(out), name=path.stem)
+
+
+def load_queries(path: str | Path | None) -> dict[str, list[str]] | QuerySet:
+    """``--queries`` JSON: a :class:`QuerySet` (``{"queries": [...]}`` or a list), or the
+    phrase mapping as {canonical affordance: [phrases]} (open-set keys are translated).
+    ``"natural"`` is the natural-language held-out set (:data:`NATURAL_QUERIES`)."""
     if path is None:
         return {}
-    data = json.loads(Path(path).read_text())
+    path = NATURAL_QUERIES if str(path) == "natural" else Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"query file {path} does not exist (or use --queries natural)")
+    data = json.loads(path.read_text())
+    if isinstance(data, dict) and isinstance(data.get("queries"), list):
+        return _parse_query_set(data["queries"], path)
+    if isinstance(data, list):
+        return _parse_query_set(data, path)
     if not isinstance(data, dict):
         raise ValueError(f"{path} must map affordance names to a phrase or a list of phrases")
     open_to_closed = dict(zip(OPENAD_OPEN_NAMES, OPENAD_CLASSES))
@@ -132,32 +264,59 @@ def load_queries(path: str | Path | None) -> dict[str, list[str]]:
     return out
 
 
+def _vocabulary(split: str) -> str:
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    return "open" if split == "open" else "closed"
+
+
+def _ask(
+    category: str,
+    split: str,
+    queries: dict[str, list[str]] | QuerySet,
+    seed: int,
+    index: int,
+    name_object: bool,
+) -> tuple[list[list[str]], list[Query | None]]:
+    """The texts of each of the 18 affordances, and the query-set entry each was taken from."""
+    vocabulary = _vocabulary(split)
+    texts: list[list[str]] = []
+    picked: list[Query | None] = []
+    for a, aff in enumerate(AFFORDANCES):
+        rng = np.random.default_rng([seed, index, a])
+        if isinstance(queries, QuerySet):
+            options = queries.choices(category, aff, name_object=name_object)
+            if options:
+                q = options[int(rng.integers(len(options)))]
+                texts.append([q.text])
+                picked.append(q)
+                continue
+        elif aff in queries:
+            group = [p.replace("{object}", object_phrase(category)) for p in queries[aff]]
+            if not name_object:
+                group = [unname_object(t, category) for t in group]
+            texts.append(group)
+            picked.append(None)
+            continue
+        text = make_instruction(category, aff, rng, vocabulary=vocabulary, allow_part=False)
+        texts.append([text if name_object else unname_object(text, category)])
+        picked.append(None)
+    return texts, picked
+
+
 def query_texts(
     category: str,
     split: str,
-    queries: dict[str, list[str]],
+    queries: dict[str, list[str]] | QuerySet,
     seed: int,
     index: int,
     *,
     name_object: bool = True,
 ) -> list[list[str]]:
     """For each of the 18 affordances, the texts to ask about a ``category`` cloud; without
-    ``name_object`` they ask about "the object" (:func:`unname_object`)."""
-    vocabulary = {"open": "open", "closed": "closed"}.get(split)
-    if vocabulary is None:
-        raise ValueError(f"split must be 'open' or 'closed', got {split!r}")
-    texts = []
-    for a, aff in enumerate(AFFORDANCES):
-        if aff in queries:
-            texts.append([p.replace("{object}", object_phrase(category)) for p in queries[aff]])
-        else:
-            rng = np.random.default_rng([seed, index, a])
-            texts.append(
-                [make_instruction(category, aff, rng, vocabulary=vocabulary, allow_part=False)]
-            )
-    if not name_object:
-        texts = [[unname_object(t, category) for t in group] for group in texts]
-    return texts
+    ``name_object`` they ask about "the object" (:func:`unname_object`), or, from a
+    :class:`QuerySet`, take only phrasings that leave the object unnamed."""
+    return _ask(category, split, queries, seed, index, name_object)[0]
 
 
 def class_labels(scores: np.ndarray, threshold: float = PRED_THRESHOLD) -> np.ndarray:
@@ -173,29 +332,42 @@ def evaluate(
     clouds: Sequence[EvalCloud],
     *,
     split: str,
-    queries: dict[str, list[str]] | None = None,
+    queries: dict[str, list[str]] | QuerySet | None = None,
     seed: int = 0,
     name_object: bool = True,
     progress: bool = True,
-) -> tuple[dict[str, dict[str, float]], list[dict]]:
-    """Metrics ``{"class": {...}, "instance": {...}}`` (percent) and per-instance records.
+    pairs: Collection[tuple[str, str]] | None = None,
+) -> tuple[dict, list[dict]]:
+    """Metrics and per-instance records.
+
+    Metrics (percent): ``{"class": {...}, "instance": {...}, "all_positive": {"class",
+    "instance"}, "margin": {"class", "instance"}}``, the margin being the model minus the
+    all-positive baseline on the same clouds and instances; with a :class:`QuerySet` also
+    ``"by_family"``: ``{family: {"instances", "mIoU", "all_positive_mIoU"}}`` (instance level;
+    ``"unnamed"`` gathers the phrasings that do not name the object).
 
     ``predictor`` has ``set_scene(points)`` and ``query(list[str]) -> (Q, N)`` scores.
-    A record: ``{"index", "split", "shape_id", "category", "view" ('full' or 'partial'), "view_id",
-    "affordance", "iou", "scores" (N,)}``,
+    ``pairs``: only these (category, affordance) instances (``split="ood"``: :data:`OOD_PAIRS`).
+    A record: ``{"index", "split", "shape_id", "category", "view" ('full' or 'partial'),
+    "view_id", "affordance", "iou", "all_positive_iou", "query", "family", "scores" (N,)}``,
     for rendering and for comparing two models instance by instance (:func:`write_records`).
     """
     from tqdm import tqdm
 
+    _vocabulary(split)
+    if pairs is None and split == "ood":
+        pairs = OOD_PAIRS
+    wanted = None if pairs is None else {tuple(p) for p in pairs}
     queries = queries or {}
     cls, inst = (
         ClassMetrics(num_classes=len(OPENAD_CLASSES)),
         InstanceMetrics(pred_threshold=PRED_THRESHOLD),
     )
+    base_cls, base_inst = ClassMetrics(num_classes=len(OPENAD_CLASSES)), InstanceMetrics()
     records = []
     for i, cloud in enumerate(tqdm(clouds, desc=f"eval {split}", disable=not progress)):
         index = cloud.position if cloud.position >= 0 else i
-        texts = query_texts(cloud.category, split, queries, seed, index, name_object=name_object)
+        texts, picked = _ask(cloud.category, split, queries, seed, index, name_object)
         flat = [t for group in texts for t in group]
         predictor.set_scene(cloud.points)
         raw = np.asarray(predictor.query(flat), dtype=np.float64)
@@ -204,9 +376,16 @@ def evaluate(
             scores[a] = raw[k : k + len(group)].mean(axis=0)
             k += len(group)
         cls.update(class_labels(scores), cloud.labels)
+        everything = all_positive_masks(raw.shape[1])
+        base_cls.update_masks(everything, cloud.labels)
         for aff, gt in cloud.masks.items():
-            pred = scores[AFFORDANCES.index(aff)]
+            if wanted is not None and (cloud.category, aff) not in wanted:
+                continue
+            a = AFFORDANCES.index(aff)
+            pred = scores[a]
             (iou,) = inst.update(pred, gt)
+            (base_iou,) = base_inst.update(everything[a], gt)
+            q = picked[a]
             records.append(
                 {
                     "index": i,
@@ -217,10 +396,41 @@ def evaluate(
                     "view_id": cloud.view,  # which partial view ('' for a full shape)
                     "affordance": aff,
                     "iou": iou,
+                    "all_positive_iou": base_iou,
+                    "query": " | ".join(texts[a]),
+                    "family": q.family if q is not None else "",
+                    "names_object": q.names_object if q is not None else name_object,
                     "scores": pred.astype(np.float32),
                 }
             )
-    return {"class": cls.compute(), "instance": inst.compute()}, records
+    model = {"class": cls.compute(), "instance": inst.compute()}
+    base = {"class": base_cls.compute(), "instance": base_inst.compute()}
+    metrics: dict = {
+        **model,
+        "all_positive": base,
+        "margin": {
+            level: {k: model[level][k] - base[level][k] for k in model[level]} for level in model
+        },
+    }
+    if isinstance(queries, QuerySet):
+        metrics["by_family"] = _by_family(records)
+    return metrics, records
+
+
+def _by_family(records: Sequence[dict]) -> dict[str, dict[str, float]]:
+    groups: dict[str, list[dict]] = {}
+    for r in records:
+        groups.setdefault(r["family"] or "other", []).append(r)
+        if not r["names_object"]:
+            groups.setdefault("unnamed", []).append(r)
+    return {
+        name: {
+            "instances": len(rs),
+            "mIoU": 100.0 * float(np.mean([r["iou"] for r in rs])),
+            "all_positive_mIoU": 100.0 * float(np.mean([r["all_positive_iou"] for r in rs])),
+        }
+        for name, rs in sorted(groups.items())
+    }
 
 
 RECORD_KEYS = ("split", "shape_id", "category", "view", "view_id", "affordance", "iou")
@@ -237,19 +447,33 @@ def write_records(path: str | Path, records: Sequence[dict]) -> None:
             f.write(json.dumps({k: rec[k] for k in RECORD_KEYS}) + "\n")
 
 
-def format_tables(metrics: dict[str, dict[str, float]], title: str = "") -> str:
-    """The paper's two tables (class level, instance level) as text."""
-    c, i = metrics["class"], metrics["instance"]
+def format_tables(metrics: dict, title: str = "") -> str:
+    """The paper's two tables (class level, instance level) as text: the model, and where
+    ``metrics`` has them the all-positive baseline and the model's margin over it."""
+    rows = [("model", metrics)]
+    if "all_positive" in metrics:
+        rows += [("all-positive", metrics["all_positive"]), ("margin", metrics["margin"])]
+
+    def row(name: str, level: dict, keys: tuple[str, ...]) -> str:
+        sign = "+" if name == "margin" else ""
+        return f"| {name} | " + " | ".join(f"{level[k]:{sign}.2f}" for k in keys) + " |"
+
+    ckeys, ikeys = ("mIoU", "Acc", "mAcc"), ("mIoU", "mAcc", "mPrec", "mRec", "mAP50")
     lines = [title] if title else []
-    lines += [
-        "| mIoU^c | Acc^c | mAcc^c |",
-        "| ---: | ---: | ---: |",
-        f"| {c['mIoU']:.2f} | {c['Acc']:.2f} | {c['mAcc']:.2f} |",
-        "",
-        "| mIoU^i | mAcc^i | mPrec^i | mRec^i | mAP50^i |",
-        "| ---: | ---: | ---: | ---: | ---: |",
-        "| " + " | ".join(f"{i[k]:.2f}" for k in ("mIoU", "mAcc", "mPrec", "mRec", "mAP50")) + " |",
-    ]
+    lines += ["| | mIoU^c | Acc^c | mAcc^c |", "| --- | ---: | ---: | ---: |"]
+    lines += [row(name, m["class"], ckeys) for name, m in rows]
+    lines += ["", "| | mIoU^i | mAcc^i | mPrec^i | mRec^i | mAP50^i |"]
+    lines += ["| --- | ---: | ---: | ---: | ---: | ---: |"]
+    lines += [row(name, m["instance"], ikeys) for name, m in rows]
+    if "by_family" in metrics:
+        lines += ["", "| family | instances | mIoU^i | all-positive | margin |"]
+        lines += ["| --- | ---: | ---: | ---: | ---: |"]
+        for fam, f in metrics["by_family"].items():
+            margin = f["mIoU"] - f["all_positive_mIoU"]
+            lines.append(
+                f"| {fam} | {f['instances']} | {f['mIoU']:.2f} | "
+                f"{f['all_positive_mIoU']:.2f} | {margin:+.2f} |"
+            )
     return "\n".join(lines)
 
 
@@ -264,13 +488,21 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
         "--data", required=True, help="data root with openad/ (and affordancenet/) held-out files"
     )
     parser.add_argument(
-        "--split", required=True, choices=["open", "closed"], help="open- or closed-set vocabulary"
+        "--split",
+        required=True,
+        choices=list(SPLITS),
+        help="open- or closed-set vocabulary, or ood: the out-of-distribution pairs (OOD_PAIRS) "
+        "asked with the closed-set vocabulary",
     )
     parser.add_argument(
         "--view", required=True, choices=["full", "partial"], help="full shapes or partial views"
     )
     parser.add_argument(
-        "--queries", default=None, help="JSON {affordance: phrase or [phrases]} to ask instead"
+        "--queries",
+        default=None,
+        help="a query set JSON ({'queries': [{text, category, affordance, family}, ...]}; "
+        "'natural': the natural-language held-out set), or JSON {affordance: phrase or "
+        "[phrases]}, asked instead of the templates",
     )
     parser.add_argument("--out", default=None, help="write the metrics JSON here")
     parser.add_argument(
@@ -323,16 +555,20 @@ def main(argv: Sequence[str] | None = None) -> dict[str, dict[str, float]]:
     if args.samplings < 1:
         raise SystemExit(f"--samplings must be at least 1, got {args.samplings}")
     predictor = AffordancePredictor.from_checkpoint(args.checkpoint, samplings=args.samplings)
-    clouds = load_clouds(args.data, args.view, max_clouds=args.max_clouds)
+    queries = load_queries(args.queries)
+    categories = sorted({c for c, _ in OOD_PAIRS}) if args.split == "ood" else None
+    clouds = load_clouds(args.data, args.view, max_clouds=args.max_clouds, categories=categories)
     metrics, records = evaluate(
         predictor,
         clouds,
         split=args.split,
-        queries=load_queries(args.queries),
+        queries=queries,
         seed=args.seed,
         name_object=not args.unnamed,
     )
     title = f"{args.split}-set, {args.view} view: {len(clouds)} clouds, {len(records)} instances"
+    if isinstance(queries, QuerySet):
+        title += f", queries from {queries.name} ({len(queries.queries)} phrasings)"
     if args.unnamed:
         title += ", the object unnamed"
     print(format_tables(metrics, title))

@@ -7,6 +7,13 @@ class is excluded: it is left out of the class means, and Acc counts the points 
 truth is not ``none``. Classes keep OpenAD's ``+1e-6`` denominators, so a class that neither
 occurs nor is predicted counts as 0 unless ``skip_absent`` is set.
 
+A prediction may also give each point a *set* of classes (:meth:`ClassMetrics.update_masks`,
+one boolean mask per class): TP, union and count are taken per class as before, and a point
+counts as correct for Acc when its set is exactly its true class. One label per point is the
+case of singleton sets, and gives the same numbers. The all-positive baseline, every point
+positive for every queried affordance, is such a prediction: each class's IoU is its share of
+the points, mAcc is 100 over the classes present, and Acc is 0.
+
 Instance level (3D-ADLLM): one predicted mask per ground-truth mask (query), each metric
 computed per mask and averaged over masks, x100: IoU; point accuracy; precision = TP /
 predicted positives (0 when nothing is predicted); recall = TP / ground-truth positives;
@@ -28,6 +35,7 @@ __all__ = [
     "ClassMetrics",
     "InstanceMetrics",
     "affordance_metrics",
+    "all_positive_masks",
     "class_level",
     "instance_level",
 ]
@@ -77,6 +85,36 @@ class ClassMetrics:
         self.correct += int(np.sum((p == g) & keep))
         self.seen += int(np.sum(keep))
 
+    def update_masks(self, masks: np.ndarray, gt: np.ndarray) -> None:
+        """Add a prediction that gives each point a set of classes: ``masks`` ``(C, N)``
+        booleans, one row per class, or ``(C - 1, N)`` without the last (``none``) row, which
+        is then the points no other class claims. ``gt`` ``(N,)`` labels."""
+        m, g = np.asarray(masks, dtype=bool), np.asarray(gt).reshape(-1).astype(np.int64)
+        if m.ndim != 2 or m.shape[0] not in (self.num_classes, self.num_classes - 1):
+            raise ValueError(
+                f"masks must be ({self.num_classes}, N) or ({self.num_classes - 1}, N) "
+                f"booleans, got shape {m.shape}"
+            )
+        if m.shape[1] != g.shape[0]:
+            raise ValueError(f"masks have {m.shape[1]} points but ground truth {g.shape[0]}")
+        if g.size and (g.min() < 0 or g.max() >= self.num_classes):
+            raise ValueError(
+                f"ground-truth labels must be in [0, {self.num_classes}), "
+                f"got [{g.min()}, {g.max()}]"
+            )
+        if m.shape[0] == self.num_classes - 1:
+            m = np.concatenate([m, ~m.any(axis=0, keepdims=True)])
+        for c in range(self.num_classes):
+            gc = g == c
+            self.tp[c] += int(np.sum(m[c] & gc))
+            self.union[c] += int(np.sum(m[c] | gc))
+            self.count[c] += int(np.sum(gc))
+        keep = ~np.isin(g, self.exclude)
+        single = m.sum(axis=0) == 1
+        own = m[g, np.arange(g.shape[0])]
+        self.correct += int(np.sum(single & own & keep))
+        self.seen += int(np.sum(keep))
+
     def compute(self, *, skip_absent: bool = False) -> dict[str, float]:
         """``{"mIoU", "Acc", "mAcc"}`` in percent."""
         classes = np.array([c for c in range(self.num_classes) if c not in self.exclude])
@@ -92,6 +130,13 @@ class ClassMetrics:
             "Acc": 100.0 * float(acc),
             "mAcc": 100.0 * float(acc_c.mean()),
         }
+
+
+def all_positive_masks(num_points: int, num_affordances: int = NONE_CLASS) -> np.ndarray:
+    """The all-positive baseline's prediction for one cloud: every one of ``num_points``
+    points positive for each of ``num_affordances`` queried affordances, ``(A, N)`` booleans
+    (:meth:`ClassMetrics.update_masks`; one row of it is an instance's all-positive mask)."""
+    return np.ones((num_affordances, num_points), dtype=bool)
 
 
 def class_level(

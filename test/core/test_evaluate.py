@@ -13,6 +13,7 @@ from voxafford_core.data.affordances import AFFORDANCES, OPENAD_OPEN_NAMES
 from voxafford_core.data.generate import GeneratorConfig, generate
 from voxafford_core.evaluate import (
     EvalCloud,
+    QuerySet,
     class_labels,
     evaluate,
     format_tables,
@@ -79,7 +80,23 @@ def test_metrics_of_a_hand_computed_case():
     assert sorted(r["affordance"] for r in records) == ["contain", "grasp"]
     assert [round(r["iou"], 3) for r in records] == [0.5, 0.5]
     table = format_tables(metrics, "t")
-    assert "| 50.00 | 75.00 | 75.00 | 75.00 | 100.00 |" in table
+    assert "| model | 50.00 | 75.00 | 75.00 | 75.00 | 100.00 |" in table
+    # All positive on the same instances: grasp IoU 2/4 (acc .5, prec .5, rec 1), contain 1/4.
+    base = metrics["all_positive"]
+    assert base["instance"] == pytest.approx(
+        {"mIoU": 37.5, "mAcc": 37.5, "mPrec": 37.5, "mRec": 100.0, "mAP50": 50.0}
+    )
+    # Class level: grasp's IoU is its 2 of 4 points, contain's 1 of 4; no point is one class.
+    assert base["class"] == pytest.approx(
+        {"mIoU": 100 * 0.75 / 18, "Acc": 0.0, "mAcc": 100 * 2 / 18}, abs=1e-3
+    )
+    assert metrics["margin"]["instance"]["mIoU"] == pytest.approx(12.5)
+    assert metrics["margin"]["class"]["Acc"] == pytest.approx(100 * 2 / 3, abs=1e-3)
+    assert "| all-positive | 37.50 | 37.50 | 37.50 | 100.00 | 50.00 |" in table
+    assert "| margin | +12.50 | +37.50 | +37.50 | -25.00 | +50.00 |" in table
+    assert [r["all_positive_iou"] for r in records] == [0.5, 0.25]
+    # Tables of a metrics file without the baseline still print.
+    assert "| model | 50.00 |" in format_tables({k: metrics[k] for k in ("class", "instance")})
 
 
 def test_several_phrases_are_averaged():
@@ -225,7 +242,7 @@ def test_cli_writes_json_and_renders(heldout, tmp_path, capsys):
         ]
     )
     saved = json.loads(out.read_text())
-    assert saved.keys() == {"class", "instance"} and saved == metrics
+    assert saved.keys() == {"class", "instance", "all_positive", "margin"} and saved == metrics
     # --records keeps every instance's IoU, and their mean is the table's mIoU^i.
     lines = [json.loads(x) for x in (tmp_path / "res" / "records.jsonl").read_text().splitlines()]
     assert len(lines) == sum(len(c.masks) for c in load_clouds(heldout, "full"))
@@ -236,7 +253,10 @@ def test_cli_writes_json_and_renders(heldout, tmp_path, capsys):
     assert mean == pytest.approx(saved["instance"]["mIoU"])
     assert set(saved["class"]) == {"mIoU", "Acc", "mAcc"}
     assert set(saved["instance"]) == {"mIoU", "mAcc", "mPrec", "mRec", "mAP50"}
-    assert all(0.0 <= v <= 100.0 for level in saved.values() for v in level.values())
+    assert all(0.0 <= v <= 100.0 for level in ("class", "instance") for v in saved[level].values())
+    for level in ("class", "instance"):
+        for k, v in saved["margin"][level].items():
+            assert v == pytest.approx(saved[level][k] - saved["all_positive"][level][k])
     png = tmp_path / "res" / "renders_open_full.png"
     assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     printed = capsys.readouterr().out
@@ -253,3 +273,121 @@ def test_missing_data_says_how_to_make_it(tmp_path):
         load_clouds(tmp_path, "full")
     with pytest.raises(ValueError, match="view"):
         load_clouds(tmp_path, "side")
+
+
+def _query_file(tmp_path, entries) -> str:
+    path = tmp_path / "set.json"
+    path.write_text(json.dumps({"queries": entries}))
+    return str(path)
+
+
+def test_a_query_set_asks_each_instance_one_of_its_phrasings(heldout, tmp_path) -> None:
+    entries = [
+        {"text": f"mug grasp {k}", "category": "mug", "affordance": "grasp", "family": "imperative"}
+        for k in range(5)
+    ] + [
+        {"text": "hold the knife", "category": "knife", "affordance": "grab", "family": "question"},
+        {"text": "where is the edge", "category": "knife", "affordance": "cut",
+         "family": "question", "names_object": False, "names_part": True},
+        {"text": "where do i sit", "category": "door", "affordance": "pushable",
+         "family": "indirect", "names_object": False},
+    ]  # fmt: skip
+    qs = load_queries(_query_file(tmp_path, entries))
+    assert isinstance(qs, QuerySet) and qs.queries[5].affordance == "grasp"  # open name mapped
+    whole, part = TextLog(), TextLog()
+    clouds = load_clouds(heldout, "full")
+    metrics, records = evaluate(whole, clouds, split="closed", queries=qs, progress=False)
+    evaluate(part, load_clouds(heldout, "full", max_clouds=2), split="closed", queries=qs,
+             progress=False)  # fmt: skip
+    assert part.asked == [whole.asked[0], whole.asked[2]]  # seeded by the place in the data set
+    mug, knife, door = whole.asked
+    assert len(mug) == 18 and mug[AFFORDANCES.index("grasp")].startswith("mug grasp ")
+    assert knife[AFFORDANCES.index("grasp")] == "hold the knife"
+    assert knife[AFFORDANCES.index("cut")] == "where is the edge"
+    # Pairs the set lacks: a phrasing of that affordance that names nothing, else a template.
+    assert door[AFFORDANCES.index("pushable")] == "where do i sit"
+    assert mug[AFFORDANCES.index("pushable")] == "where do i sit"  # class level only
+    assert "knife" in knife[AFFORDANCES.index("stab")].lower()  # a template names the object
+    # Other clouds' seeds pick other mug phrasings.
+    other = TextLog()
+    seeds = set()
+    for seed in range(8):
+        evaluate(other, clouds[:1], split="closed", queries=qs, seed=seed, progress=False)
+        seeds.add(other.asked[-1][AFFORDANCES.index("grasp")])
+    assert len(seeds) > 1
+    grasp = [r for r in records if (r["category"], r["affordance"]) == ("mug", "grasp")]
+    assert grasp[0]["family"] == "imperative" and grasp[0]["query"].startswith("mug grasp")
+    fams = metrics["by_family"]
+    assert set(fams) >= {"imperative", "question"} and fams["question"]["instances"] == 2
+    assert "unnamed" in fams and "| family | instances |" in format_tables(metrics)
+    # Unnamed: only phrasings that leave the object unnamed.
+    un = TextLog()
+    evaluate(un, clouds, split="closed", queries=qs, name_object=False, progress=False)
+    assert un.asked[1][AFFORDANCES.index("cut")] == "where is the edge"
+    assert un.asked[1][AFFORDANCES.index("grasp")] != "hold the knife"
+
+
+@pytest.mark.parametrize(
+    ("entry", "message"),
+    [
+        ({"text": "x", "category": "robot", "affordance": "grasp"}, "unknown category"),
+        ({"text": "x", "category": "knife", "affordance": "sittable"}, "does not carry"),
+        ({"text": " ", "category": "knife", "affordance": "cut"}, "non-empty"),
+        ({"category": "knife", "affordance": "cut"}, "text, category and affordance"),
+    ],
+)
+def test_a_bad_query_set_says_what_is_wrong(tmp_path, entry, message) -> None:
+    with pytest.raises(ValueError, match=message):
+        load_queries(_query_file(tmp_path, [entry]))
+    with pytest.raises(FileNotFoundError, match="natural"):
+        load_queries(tmp_path / "missing.json")
+
+
+def test_the_ood_split_asks_exactly_the_held_out_pairs(heldout) -> None:
+    from voxafford_core.data.affordances import OOD_PAIRS
+
+    clouds = load_clouds(heldout, "full", categories=("mug", "knife"))
+    assert [c.category for c in clouds] == ["mug", "knife"]
+    assert [c.position for c in clouds] == [0, 1]
+    assert [c.position for c in load_clouds(heldout, "full", categories=("knife", "door"))] == [
+        1,
+        2,
+    ]
+    answers = [{a: np.where(s >= 0.5, s, 0.0) for a, s in c.masks.items()} for c in clouds]
+    metrics, records = evaluate(
+        FakePredictor(answers), clouds, split="ood", queries=_queries(), progress=False
+    )
+    assert {(r["category"], r["affordance"]) for r in records} == {
+        p for p in OOD_PAIRS if p[0] in ("mug", "knife")
+    }
+    assert {r["split"] for r in records} == {"ood"}
+    assert metrics["instance"]["mIoU"] == pytest.approx(100.0)
+    assert metrics["all_positive"]["instance"]["mIoU"] < 60.0
+    # The ood split asks with the closed-set vocabulary.
+    assert query_texts("mug", "ood", {}, 0, 0) == query_texts("mug", "closed", {}, 0, 0)
+    asked = TextLog()
+    evaluate(asked, clouds, split="ood", pairs=[("mug", "grasp")], progress=False)
+    assert asked.asked[0] == [g[0] for g in query_texts("mug", "closed", {}, 0, 0)]
+
+
+def test_cli_ood_split_with_the_natural_set(heldout, tmp_path, capsys) -> None:
+    ckpt = save_checkpoint(build_voxafford("tiny"), tmp_path / "ckpt")
+    out = tmp_path / "ood.json"
+    records = tmp_path / "ood.jsonl"
+    metrics = main(
+        ["--checkpoint", str(ckpt), "--data", str(heldout), "--split", "ood", "--view",
+         "partial", "--queries", "natural", "--out", str(out), "--records", str(records),
+         "--num-renders", "1"]
+    )  # fmt: skip
+    saved = json.loads(out.read_text())
+    assert saved == metrics and set(saved) == {
+        "class", "instance", "all_positive", "margin", "by_family"
+    }  # fmt: skip
+    lines = [json.loads(x) for x in records.read_text().splitlines()]
+    assert {(r["category"], r["affordance"]) for r in lines} == {
+        ("mug", "wrap_grasp"),
+        ("knife", "stab"),
+    }
+    printed = capsys.readouterr().out
+    assert "ood-set, partial view: 2 clouds" in printed and "natural_queries" in printed
+    assert "| all-positive |" in printed and "| margin |" in printed

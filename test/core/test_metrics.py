@@ -90,3 +90,38 @@ def test_combined_keys() -> None:
     assert set(out["instance"]) == {"mIoU", "mAcc", "mPrec", "mRec", "mAP50"}
     assert all(isinstance(v, float) for d in out.values() for v in d.values())
     assert out["instance"]["mIoU"] == pytest.approx(100.0)
+
+
+def test_class_masks_generalise_labels_and_score_the_all_positive_baseline() -> None:
+    from voxafford_core.metrics import all_positive_masks
+
+    # One label per point is the singleton-set case: the same numbers either way.
+    gt = np.array([0, 0, 0, 1, 1, 2, 2, 2])
+    pred = np.array([0, 0, 1, 1, 2, 2, 0, 2])
+    by_labels, by_masks = ClassMetrics(3, exclude=(2,)), ClassMetrics(3, exclude=(2,))
+    by_labels.update(pred, gt)
+    by_masks.update_masks(np.stack([pred == c for c in range(3)]), gt)
+    assert by_masks.compute() == pytest.approx(by_labels.compute())
+    # Without the last (none) row, none is what no other class claims.
+    no_none = ClassMetrics(3, exclude=(2,))
+    no_none.update_masks(np.stack([pred == 0, pred == 1]), gt)
+    assert no_none.compute() == pytest.approx(by_labels.compute())
+    # All positive: each class's IoU is its share of the points; every point of a class is
+    # found (mAcc 100 over the classes present); no point's set is its class alone (Acc 0).
+    base = ClassMetrics(3, exclude=(2,))
+    base.update_masks(all_positive_masks(8, 2), gt)
+    out = base.compute()
+    assert out["mIoU"] == pytest.approx(100 * (3 / 8 + 2 / 8) / 2, abs=1e-3)
+    assert out["mAcc"] == pytest.approx(100.0, abs=1e-3) and out["Acc"] == 0.0
+    assert all_positive_masks(5).shape == (18, 5) and all_positive_masks(5).all()
+    # Instance level: IoU = precision = the mask's share of the points, recall 1.
+    inst = InstanceMetrics()
+    inst.update(all_positive_masks(4, 1)[0], np.array([1.0, 0.0, 0.0, 0.0]))
+    inst.update(all_positive_masks(4, 1)[0], np.array([1.0, 1.0, 0.6, 0.0]))
+    assert inst.compute() == pytest.approx(
+        {"mIoU": 50.0, "mAcc": 50.0, "mPrec": 50.0, "mRec": 100.0, "mAP50": 50.0}
+    )
+    with pytest.raises(ValueError, match="masks must be"):
+        base.update_masks(np.ones((5, 8), bool), gt)
+    with pytest.raises(ValueError, match="points"):
+        base.update_masks(np.ones((3, 7), bool), gt)

@@ -21,6 +21,7 @@ from voxafford_core.data.shapes import CATEGORIES, PART_NAMES
 __all__ = [
     "AFFORDANCES",
     "CATEGORY_AFFORDANCES",
+    "OOD_PAIRS",
     "OPENAD_CLASSES",
     "OPENAD_OPEN_NAMES",
     "SEMANTIC_CLASS",
@@ -81,6 +82,19 @@ CATEGORY_AFFORDANCES: dict[str, dict[str, tuple[str, ...]]] = {
     "bed": {"layable": ("mattress",), "sittable": ("mattress_side",), "support": ("frame",)},
 }  # fmt: skip
 
+OOD_PAIRS: tuple[tuple[str, str], ...] = (
+    ("mug", "wrap_grasp"),
+    ("knife", "stab"),
+    ("bottle", "openable"),
+    ("pan", "lift"),
+    ("laptop", "press"),
+    ("vase", "grasp"),
+)
+"""The out-of-distribution split, as the paper's AffordPose table: (category, affordance) pairs
+that training never shows together (``TrainConfig.hold_out_ood``), while the category and the
+affordance each occur in other pairs (a knife is still cut with and grasped, scissors still
+stab). ``python -m voxafford_core.evaluate --split ood`` evaluates exactly these pairs."""
+
 SEMANTIC_CLASS: dict[str, str] = {
     c: {"trashcan": "TrashCan"}.get(c, c.capitalize()) for c in CATEGORIES
 }
@@ -109,6 +123,15 @@ def _check_tables() -> None:
                 raise AssertionError(f"{cat}.{aff}: parts {sorted(missing)} not in {cat} parts")
     if set(CATEGORY_AFFORDANCES) != set(CATEGORIES):
         raise AssertionError("CATEGORY_AFFORDANCES must cover every shape category")
+    for cat, aff in OOD_PAIRS:
+        if aff not in CATEGORY_AFFORDANCES.get(cat, {}):
+            raise AssertionError(f"OOD pair ({cat}, {aff}): {cat} does not carry {aff}")
+        kept = {(c, a) for c, t in CATEGORY_AFFORDANCES.items() for a in t} - set(OOD_PAIRS)
+        if not any(c == cat for c, _ in kept) or not any(a == aff for _, a in kept):
+            raise AssertionError(
+                f"OOD pair ({cat}, {aff}): the category and the affordance must each stay in "
+                "some training pair"
+            )
 
 
 _check_tables()

@@ -3,7 +3,14 @@
 An instruction names the object and the affordance, phrased with one of several dozen
 templates; some templates also name the part (``"grasp the mug by its handle"``). The
 affordance is phrased with the closed-set vocabulary for training or with OpenAD's open-set
-names for evaluation (``vocabulary="open"``), so an open-set query never uses a training word.
+names for evaluation (``vocabulary="open"``).
+
+Three closed-set phrases of these templates are OpenAD open-set names ("push", "pour from",
+"wrap your hand around"), so a model trained on them has read those open-set words. The
+``"natural"`` instruction style (:func:`training_instruction`, the grammar of
+:mod:`voxafford_core.data.grammar`) uses none of the open-set names and phrases requests as
+people type them; ``"templates"`` is these templates, kept as they are so that models trained
+on them are evaluated as they were.
 """
 
 from __future__ import annotations
@@ -13,9 +20,11 @@ import re
 import numpy as np
 
 from voxafford_core.data.affordances import AFFORDANCES, CATEGORY_AFFORDANCES, OPENAD_OPEN_NAMES
+from voxafford_core.data.grammar import make_natural_instruction
 
 __all__ = [
     "ANSWER_TOKEN",
+    "INSTRUCTION_STYLES",
     "TEMPLATES",
     "TEMPLATES_WITH_PART",
     "affordance_phrase",
@@ -23,8 +32,13 @@ __all__ = [
     "make_answer",
     "make_instruction",
     "object_phrase",
+    "training_instruction",
     "unname_object",
 ]
+
+INSTRUCTION_STYLES = ("templates", "natural")
+"""How training instructions are phrased: ``templates`` (:func:`make_instruction`) or
+``natural`` (:func:`voxafford_core.data.grammar.make_natural_instruction`)."""
 
 ANSWER_TOKEN = "[SEG]"
 """The placeholder the answer ends with; the model replaces it with its mask tokens."""
@@ -149,6 +163,18 @@ def make_instruction(
         template = TEMPLATES[int(rng.integers(len(TEMPLATES)))]
     text = template.format(affordance=phrase, object=object_phrase(category), part=part)
     return text[0].upper() + text[1:]
+
+
+def training_instruction(
+    category: str, affordance: str, rng: np.random.Generator, style: str = "templates"
+) -> str:
+    """A training instruction for ``affordance`` on a ``category`` object in ``style``
+    (:data:`INSTRUCTION_STYLES`), drawn with ``rng``."""
+    if style == "templates":
+        return make_instruction(category, affordance, rng)
+    if style == "natural":
+        return make_natural_instruction(category, affordance, rng)
+    raise ValueError(f"instruction style must be one of {INSTRUCTION_STYLES}, got {style!r}")
 
 
 def as_instruction(text: str) -> str:

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from voxafford_core.config import check_choice, check_positive, check_range, from_dict, param
+from voxafford_core.data.instructions import INSTRUCTION_STYLES
 from voxafford_core.modeling.config import LLM_INPUTS, FusionConfig
 
 # How a training cloud is cut to the model's point count (StageConfig.sampling).
@@ -220,6 +221,21 @@ class TrainConfig:
         0, description="seed of data order and dropout (per step, so resume is exact)"
     )
     include_partial: bool = param(True, description="train stage 2 on partial views as well")
+    instructions: str = param(
+        "templates",
+        description="how stage 2 phrases its affordance instructions: 'templates' (a few dozen "
+        "sentence templates, one phrase per affordance; three of those phrases are OpenAD "
+        "open-set names) or 'natural' (voxafford_core.data.grammar: commands, questions and "
+        "indirect requests as people type them, with and without the object's and the part's "
+        "name, no open-set name; it leaves objects unnamed itself, so stage2.unnamed_fraction "
+        "must be 0)",
+    )
+    hold_out_ood: bool = param(
+        False,
+        description="leave the out-of-distribution pairs (voxafford_core.data.affordances."
+        "OOD_PAIRS, e.g. a mug's wrap_grasp) out of stage 2, so that evaluate --split ood "
+        "measures pairs never trained on",
+    )
     max_samples: int = param(0, description="use at most this many training samples (0: all)")
     mixed_precision: str = param("no", description="Accelerate mixed precision: 'no' or 'bf16'")
     cpu: bool = param(True, description="force CPU even where an accelerator is present")
@@ -239,6 +255,13 @@ class TrainConfig:
         owner = "TrainConfig"
         check_choice(owner, "mixed_precision", self.mixed_precision, ("no", "bf16"))
         check_choice(owner, "llm_input", self.llm_input, LLM_INPUTS)
+        check_choice(owner, "instructions", self.instructions, INSTRUCTION_STYLES)
+        if self.instructions == "natural" and self.stage2.unnamed_fraction > 0:
+            raise ValueError(
+                f"{owner}.instructions 'natural' leaves objects unnamed itself (a share of its "
+                "instructions say 'it', 'this thing'); set stage2.unnamed_fraction to 0, got "
+                f"{self.stage2.unnamed_fraction}"
+            )
         check_range(owner, "gate_bias_init", self.gate_bias_init, -20.0, 20.0)
         if self.llm_max_layers < 0:
             raise ValueError(f"{owner}.llm_max_layers must be >= 0, got {self.llm_max_layers}")

@@ -4,7 +4,9 @@
   of the AffordanceNet-format files) for occupancy reconstruction and category classification;
 - stage 1: part segmentation, one item per (shape, part present): a part query and its mask;
 - stage 2: affordance items of :class:`~voxafford_core.data.datasets.AffordanceDataset`
-  (closed vocabulary, canonical affordance names), full shapes and optionally partial views.
+  (closed vocabulary, canonical affordance names), full shapes and optionally partial views,
+  phrased with the legacy templates or the natural-language grammar (``instructions``), and
+  optionally without the out-of-distribution pairs (``OOD_PAIRS``), which evaluation keeps.
 
 Batches are drawn by :func:`batch_indices`, a pure function of ``(seed, stage, step, rank)``,
 so a resumed run sees exactly the batches it would have seen without stopping.
@@ -12,17 +14,22 @@ so a resumed run sees exactly the batches it would have seen without stopping.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from voxafford_core.data.affordances import AFFORDANCES
+from voxafford_core.data.affordances import AFFORDANCES, OOD_PAIRS
 from voxafford_core.data.datasets import AffordanceDataset, AffordanceDatasetConfig
-from voxafford_core.data.instructions import object_phrase
-from voxafford_core.data.readers import read_affordancenet, read_partnet
+from voxafford_core.data.instructions import (
+    INSTRUCTION_STYLES,
+    as_instruction,
+    object_phrase,
+    training_instruction,
+)
+from voxafford_core.data.readers import AffordanceSample, read_affordancenet, read_partnet
 from voxafford_core.data.shapes import CATEGORIES
 from voxafford_core.point_ops import farthest_point_sample
 from voxafford_core.training.config import SAMPLINGS
@@ -97,10 +104,47 @@ def stage1_items(data_dir: str | Path, seed: int = 0) -> list[SegItem]:
     return items
 
 
+class StyledAffordanceDataset(AffordanceDataset):
+    """:class:`AffordanceDataset` whose instructions come in one of
+    :data:`~voxafford_core.data.instructions.INSTRUCTION_STYLES`; item ``i``'s instruction is
+    fixed by ``(config.seed, i)`` as in the base class. Natural instructions are put in the
+    form the predictor gives every query (:func:`as_instruction`: first letter upper-case, an
+    end mark), keeping their other casing, typos and wording."""
+
+    def __init__(
+        self,
+        samples: Sequence[AffordanceSample],
+        config: AffordanceDatasetConfig | None = None,
+        *,
+        style: str = "templates",
+    ):
+        if style not in INSTRUCTION_STYLES:
+            raise ValueError(f"instructions must be one of {INSTRUCTION_STYLES}, got {style!r}")
+        super().__init__(samples, config)
+        self.style = style
+
+    def instruction(self, index: int) -> str:
+        s = self.samples[index]
+        if self.style == "templates" or (self.config.keep_instructions and s.instruction):
+            return super().instruction(index)
+        rng = np.random.default_rng([self.config.seed, index])
+        return as_instruction(training_instruction(s.category, s.affordance, rng, self.style))
+
+
 def stage2_dataset(
-    data_dir: str | Path, *, include_partial: bool = True, seed: int = 0
-) -> AffordanceDataset:
-    """Closed-vocabulary affordance training items (canonical names only)."""
+    data_dir: str | Path,
+    *,
+    include_partial: bool = True,
+    seed: int = 0,
+    instructions: str = "templates",
+    hold_out: Collection[tuple[str, str]] = (),
+) -> StyledAffordanceDataset:
+    """Closed-vocabulary affordance training items (canonical names only).
+
+    ``instructions``: ``"templates"`` or ``"natural"`` (see :func:`training_instruction`).
+    ``hold_out``: (category, affordance) pairs left out of the items, e.g.
+    :data:`~voxafford_core.data.affordances.OOD_PAIRS`.
+    """
     root = _require_dir(Path(data_dir) / "affordancenet", "stage 2 needs affordancenet/")
     samples = read_affordancenet(root, "train", "full")
     if include_partial and (root / "partial_train_data.pkl").is_file():
@@ -110,7 +154,15 @@ def stage2_dataset(
         raise ValueError(
             f"{root}: affordances {unknown} are not in the closed set {list(AFFORDANCES)}"
         )
-    return AffordanceDataset(samples, AffordanceDatasetConfig(vocabulary="closed", seed=seed))
+    held = {tuple(p) for p in hold_out}
+    samples = [s for s in samples if (s.category, s.affordance) not in held]
+    config = AffordanceDatasetConfig(vocabulary="closed", seed=seed)
+    return StyledAffordanceDataset(samples, config, style=instructions)
+
+
+def stage2_hold_out(hold_out_ood: bool) -> tuple[tuple[str, str], ...]:
+    """The pairs stage 2 leaves out: :data:`OOD_PAIRS` with ``hold_out_ood``, else none."""
+    return OOD_PAIRS if hold_out_ood else ()
 
 
 def group_items(keys: Sequence) -> list[np.ndarray]:

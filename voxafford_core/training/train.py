@@ -42,6 +42,7 @@ from voxafford_core.training.data import (
     stage0_clouds,
     stage1_items,
     stage2_dataset,
+    stage2_hold_out,
     subsample,
 )
 from voxafford_core.training.losses import mask_losses
@@ -378,7 +379,13 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
             return it.points, it.instruction, it.target
 
     else:
-        dataset = stage2_dataset(cfg.data_dir, include_partial=cfg.include_partial, seed=cfg.seed)
+        dataset = stage2_dataset(
+            cfg.data_dir,
+            include_partial=cfg.include_partial,
+            seed=cfg.seed,
+            instructions=cfg.instructions,
+            hold_out=stage2_hold_out(cfg.hold_out_ood),
+        )
         if cfg.max_samples:
             dataset.samples = dataset.samples[: cfg.max_samples]
         groups = affordance_groups(dataset)
