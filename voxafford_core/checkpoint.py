@@ -14,52 +14,23 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from voxafford_core.build import build_from_config
 from voxafford_core.config import from_dict, to_dict
+from voxafford_core.modeling.state import load_state_strict
 
 WEIGHTS_NAME = "model.safetensors"
 CONFIG_NAME = "config.json"
 FORMAT_VERSION = 1
 
-
-def load_state_strict(
-    module: nn.Module,
-    state: dict[str, torch.Tensor],
-    *,
-    source: str,
-    expected_keys: set[str] | None = None,
-) -> None:
-    """Load ``state`` into ``module`` after checking keys and shapes; dtypes are cast.
-
-    Raises ``ValueError`` naming ``source`` and the offending keys when keys are missing or
-    unexpected or a shape differs.
-    """
-    own = module.state_dict()
-    expected = set(own) if expected_keys is None else expected_keys
-    missing = sorted(expected - set(state))
-    unexpected = sorted(set(state) - expected)
-    problems = []
-    if missing:
-        problems.append(
-            f"missing keys ({len(missing)}): {missing[:8]}{' ...' if len(missing) > 8 else ''}"
-        )
-    if unexpected:
-        problems.append(
-            f"unexpected keys ({len(unexpected)}): {unexpected[:8]}"
-            f"{' ...' if len(unexpected) > 8 else ''}"
-        )
-    for key in sorted(expected & set(state)):
-        if tuple(own[key].shape) != tuple(state[key].shape):
-            problems.append(
-                f"shape mismatch for key {key!r}: file has {tuple(state[key].shape)}, "
-                f"model has {tuple(own[key].shape)}"
-            )
-    if problems:
-        raise ValueError(
-            f"cannot load {source}: " + "; ".join(problems) + "; does the file match the config?"
-        )
-    with torch.no_grad():
-        for key in expected:
-            own[key].copy_(state[key].to(own[key].dtype))
+__all__ = [
+    "CONFIG_NAME",
+    "FORMAT_VERSION",
+    "WEIGHTS_NAME",
+    "load_checkpoint",
+    "load_state_strict",
+    "read_config",
+    "save_checkpoint",
+]
 
 
 def save_checkpoint(model: nn.Module, directory: str | Path) -> Path:
@@ -104,8 +75,6 @@ def load_checkpoint(
 ):
     """Rebuild the model from ``config.json`` and load ``model.safetensors`` strictly; eval mode."""
     from safetensors.torch import load_file
-
-    from voxafford_core.build import build_from_config
 
     directory = Path(directory)
     config = read_config(directory)

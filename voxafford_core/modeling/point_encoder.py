@@ -13,6 +13,7 @@ import torch
 from torch import nn
 
 from voxafford_core.modeling.config import PointEncoderConfig
+from voxafford_core.modeling.state import load_state_strict
 from voxafford_core.point_ops import farthest_point_sample, index_points, knn
 
 
@@ -181,6 +182,4 @@ def load_ulip2_pointbert(module: PointBERT, path: str | Path) -> None:
             break
     if not picked:
         picked = {k: v for k, v in state.items() if k in wanted}
-    from voxafford_core.checkpoint import load_state_strict
-
     load_state_strict(module, picked, source=str(path))

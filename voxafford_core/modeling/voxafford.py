@@ -20,6 +20,7 @@ from voxafford_core.modeling.language_model import AffordanceLanguageModel, Suff
 from voxafford_core.modeling.point_backbone import PointTransformer
 from voxafford_core.modeling.point_encoder import PointBERT
 from voxafford_core.modeling.propagation import AffordancePrompt, FeatureInjection
+from voxafford_core.modeling.state import load_state_strict
 from voxafford_core.modeling.voxel_encoder import VoxelVQVAEEncoder
 from voxafford_core.point_ops import normalize_unit_sphere, sample_voxel_features, voxelize
 
@@ -292,8 +293,6 @@ class VoxAfford(nn.Module):
         self, state: dict[str, torch.Tensor], *, source: str = "state dict"
     ) -> None:
         """Load exactly the keys of :meth:`trainable_state_dict`; mismatches raise ValueError."""
-        from voxafford_core.checkpoint import load_state_strict
-
         expected = self.trainable_state_dict()
         load_state_strict(self, state, source=source, expected_keys=set(expected))
 

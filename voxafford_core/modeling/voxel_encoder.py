@@ -16,6 +16,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from voxafford_core.modeling.config import VoxelEncoderConfig
+from voxafford_core.modeling.state import load_state_strict
 
 
 class Conv3d(nn.Conv3d):
@@ -161,6 +162,4 @@ def load_shapellm_vqvae_encoder(module: VoxelVQVAEEncoder, path: str | Path) -> 
             f"{path}: no 'Encoder.*' keys; is this ShapeLLM-Omni's 3DVQVAE.bin? "
             f"keys start {sorted(state)[:5]}"
         )
-    from voxafford_core.checkpoint import load_state_strict
-
     load_state_strict(module, picked, source=str(path))
