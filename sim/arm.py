@@ -13,6 +13,7 @@ from voxafford_core.grasping.trajectory import (
     JointTrajectoryData,
     TrajectoryConfig,
 )
+from voxafford_core.robot import PANDA_JOINT_NAMES
 
 # Franka's joint torque limits (Nm), used as the motors' force caps.
 FRANKA_TAU_MAX: tuple[float, ...] = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
@@ -72,7 +73,7 @@ class PyBulletArm(ArmInterface):
 
     @property
     def joint_names(self) -> tuple[str, ...]:
-        return tuple(f"panda_joint{i}" for i in range(1, 8))
+        return PANDA_JOINT_NAMES
 
     def _states(self, joints: list[int]) -> list[tuple]:
         return p.getJointStates(self.world.robot, joints, physicsClientId=self.world.client)

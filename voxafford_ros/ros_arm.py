@@ -31,9 +31,7 @@ from msg_adapters.joints import arrays_to_joint_trajectory, joint_state_to_array
 from voxafford_core.config import check_positive, param
 from voxafford_core.grasping.arm import ArmInterface, ExecutionResult
 from voxafford_core.grasping.trajectory import JointTrajectoryData, TrajectoryConfig
-
-ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
-FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
+from voxafford_core.robot import PANDA_FINGER_JOINT_NAMES, PANDA_JOINT_NAMES
 
 
 @dataclass
@@ -117,7 +115,7 @@ class RosArm(ArmInterface):
         # A state without the seven arm joints (another publisher on the topic, a hand-only
         # driver) or with non-finite angles must not replace the last good one.
         try:
-            arrays = joint_state_to_arrays(msg, ARM_JOINTS)
+            arrays = joint_state_to_arrays(msg, PANDA_JOINT_NAMES)
         except ValueError as exc:
             self._warn(f"ignoring a joint state on {self.config.joint_states_topic}: {exc}")
             return
@@ -173,17 +171,17 @@ class RosArm(ArmInterface):
 
     @property
     def joint_names(self) -> tuple[str, ...]:
-        return ARM_JOINTS
+        return PANDA_JOINT_NAMES
 
     def joint_positions(self) -> np.ndarray:
-        return self._arrays(ARM_JOINTS).positions
+        return self._arrays(PANDA_JOINT_NAMES).positions
 
     def joint_velocities(self) -> np.ndarray:
-        v = self._arrays(ARM_JOINTS).velocities
+        v = self._arrays(PANDA_JOINT_NAMES).velocities
         return v if v.size else np.zeros(7)
 
     def gripper_width(self) -> float:
-        return float(self._arrays(FINGER_JOINTS).positions.sum())
+        return float(self._arrays(PANDA_FINGER_JOINT_NAMES).positions.sum())
 
     # --- motion --------------------------------------------------------------------------------
 
@@ -208,7 +206,7 @@ class RosArm(ArmInterface):
         def settled() -> bool:
             if self._interrupted or len(self._results) > seen:
                 return True
-            state = self._arrays(ARM_JOINTS)
+            state = self._arrays(PANDA_JOINT_NAMES)
             return bool(np.abs(state.positions - goal).max() < cfg.settle_tolerance_rad)
 
         # Give the controller time to start before "already at the goal" can count as done.
@@ -230,7 +228,7 @@ class RosArm(ArmInterface):
             with self._changed:
                 self._changed.wait_for(
                     lambda: (
-                        np.abs(self._arrays(ARM_JOINTS).positions - goal).max()
+                        np.abs(self._arrays(PANDA_JOINT_NAMES).positions - goal).max()
                         < cfg.settle_tolerance_rad
                     ),
                     2.0,
@@ -252,7 +250,9 @@ class RosArm(ArmInterface):
             return
         q = self.joint_positions()
         self._traj_pub.publish(
-            arrays_to_joint_trajectory(ARM_JOINTS, np.array([0.1]), q[None, :], np.zeros((1, 7)))
+            arrays_to_joint_trajectory(
+                PANDA_JOINT_NAMES, np.array([0.1]), q[None, :], np.zeros((1, 7))
+            )
         )
 
     def _move_gripper(self, width: float) -> float:

@@ -53,11 +53,10 @@ from sim.objects import CATEGORIES
 from sim.world import SimWorld, SimWorldConfig
 from voxafford_core.config import check_choice, check_positive, check_range, param
 from voxafford_core.grasping.trajectory import JointTrajectoryData, TrajectoryLimitError
+from voxafford_core.robot import PANDA_FINGER_JOINT_NAMES
 from voxafford_interfaces.srv import DetectAffordance, ResetScene
 from voxafford_ros.parameters import declare_config
 from voxafford_ros.runner import run_node
-
-FINGER_NAMES = ("panda_finger_joint1", "panda_finger_joint2")
 
 
 class _Preempted(Exception):
@@ -308,7 +307,7 @@ class SimNode(Node):
 
     def _publish_joints(self) -> None:
         half = self.arm.gripper_width() / 2
-        names = (*self.arm.joint_names, *FINGER_NAMES)
+        names = (*self.arm.joint_names, *PANDA_FINGER_JOINT_NAMES)
         q = np.concatenate([self.arm.joint_positions(), [half, half]])
         v = np.concatenate([self.arm.joint_velocities(), [0.0, 0.0]])
         msg = arrays_to_joint_state(names, q, v)

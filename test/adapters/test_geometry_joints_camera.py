@@ -30,6 +30,7 @@ from msg_adapters.joints import (
 )
 from msg_adapters.time import duration_to_seconds, ns_to_stamp, seconds_to_duration, stamp_to_ns
 from voxafford_core.geometry import invert, quaternion_to_matrix
+from voxafford_core.robot import PANDA_JOINT_NAMES
 
 
 def _random_transform(rng: np.random.Generator) -> np.ndarray:
@@ -105,7 +106,7 @@ def test_trajectory_round_trip() -> None:
     rng = np.random.default_rng(0)
     times = np.array([0.0, 0.1, 0.25, 1.5])
     pos, vel = rng.normal(size=(4, 7)), rng.normal(size=(4, 7))
-    names = [f"panda_joint{i}" for i in range(1, 8)]
+    names = list(PANDA_JOINT_NAMES)
     msg = arrays_to_joint_trajectory(names, times, pos, vel)
     assert msg.points[2].time_from_start == Duration(sec=0, nanosec=250_000_000)
     arr = joint_trajectory_to_arrays(msg)

@@ -23,9 +23,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from msg_adapters.joints import joint_state_to_arrays
+from voxafford_core.robot import PANDA_JOINT_NAMES
 from voxafford_interfaces.action import Pick as PickAction
 from voxafford_ros.grasp_node import GraspNode
-from voxafford_ros.ros_arm import ARM_JOINTS
 from voxafford_ros.sim_node import SimNode
 
 QUERY = "grasp the mug by its handle"
@@ -75,7 +75,7 @@ class Loop:
         self._thread.start()
 
     def arm_q(self) -> np.ndarray:
-        return joint_state_to_arrays(self.states[-1], ARM_JOINTS).positions
+        return joint_state_to_arrays(self.states[-1], PANDA_JOINT_NAMES).positions
 
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=5)
@@ -151,7 +151,7 @@ def test_cancel_holds_the_arm_and_says_where_it_stopped(real_time_loop, wait_unt
     assert handle.accepted
     assert wait_until(lambda: any(f.message == "approach" for f in feedback), timeout_s=120)
     time.sleep(1.0)  # well into the approach: the arm is moving
-    moving = np.abs(joint_state_to_arrays(loop.states[-1], ARM_JOINTS).velocities).max()
+    moving = np.abs(joint_state_to_arrays(loop.states[-1], PANDA_JOINT_NAMES).velocities).max()
     assert moving > 0.02, "the arm was not moving when the cancel was sent"
     # A second goal meanwhile is refused with the reason.
     other = loop.action.send_goal_async(PickAction.Goal(query=QUERY))
@@ -182,6 +182,6 @@ def test_cancel_holds_the_arm_and_says_where_it_stopped(real_time_loop, wait_unt
     q_then = loop.arm_q()
     time.sleep(1.0)
     assert np.abs(loop.arm_q() - q_then).max() < 2e-3
-    assert np.abs(joint_state_to_arrays(loop.states[-1], ARM_JOINTS).velocities).max() < 0.01
+    assert np.abs(joint_state_to_arrays(loop.states[-1], PANDA_JOINT_NAMES).velocities).max() < 0.01
     truth = loop.truth[-1]
     assert truth["gripper_width"] > 0.07 and not truth["held"] and not truth["lifted"]

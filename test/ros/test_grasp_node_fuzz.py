@@ -30,6 +30,7 @@ from std_msgs.msg import String
 from msg_adapters.joints import arrays_to_joint_state
 from msg_adapters.point_cloud2 import create_cloud
 from voxafford_core.grasping.ik import PANDA_READY_Q
+from voxafford_core.robot import PANDA_FINGER_JOINT_NAMES, PANDA_JOINT_NAMES
 from voxafford_interfaces.action import Pick as PickAction
 from voxafford_interfaces.srv import DetectAffordance, Pick, PlanGrasps
 from voxafford_ros.grasp_node import READ_ONLY_PARAMETERS, GraspNode, GraspNodeConfig
@@ -37,8 +38,7 @@ from voxafford_ros.parameters import parameter_specs
 
 DETECT = "/fuzz/detect_affordance"
 TRUTH = "/fuzz/ground_truth"
-ARM_NAMES = [f"panda_joint{i}" for i in range(1, 8)]
-NAMES = (*ARM_NAMES, "panda_finger_joint1", "panda_finger_joint2")
+NAMES = (*PANDA_JOINT_NAMES, *PANDA_FINGER_JOINT_NAMES)
 
 
 def box_cloud(center=(0.5, 0.0, 0.0), frame_id: str = "panda_link0") -> PointCloud2:

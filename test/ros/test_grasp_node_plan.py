@@ -20,9 +20,9 @@ from msg_adapters.point_cloud2 import cloud_to_xyz, read_field
 from voxafford_core.grasping.ik import PandaKinematics
 from voxafford_core.grasping.pick import grasp_on_region
 from voxafford_core.grasping.trajectory import FRANKA_Q_LOWER, FRANKA_Q_UPPER
+from voxafford_core.robot import PANDA_JOINT_NAMES
 from voxafford_interfaces.srv import DetectAffordance, PlanGrasps
 from voxafford_ros.grasp_node import GraspNode
-from voxafford_ros.ros_arm import ARM_JOINTS
 from voxafford_ros.sim_node import SimNode
 
 QUERY = "grasp the mug by its handle"
@@ -65,7 +65,7 @@ def scene(ros_context, tmp_path, wait_until):
         return future.result()
 
     def arm_q() -> np.ndarray:
-        return joint_state_to_arrays(states[-1], ARM_JOINTS).positions
+        return joint_state_to_arrays(states[-1], PANDA_JOINT_NAMES).positions
 
     yield call, plan, truth, arm_q
     executor.shutdown(timeout_sec=5)

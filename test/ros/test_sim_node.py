@@ -19,10 +19,11 @@ from msg_adapters.joints import arrays_to_joint_trajectory, joint_state_to_array
 from msg_adapters.point_cloud2 import cloud_to_xyz
 from voxafford_core.grasping.trajectory import TrajectoryConfig, plan_segment
 from voxafford_core.perception.calibration import load_calibration
+from voxafford_core.robot import PANDA_JOINT_NAMES
 from voxafford_interfaces.srv import ResetScene
 from voxafford_ros.sim_node import SimNode
 
-ARM = tuple(f"panda_joint{i}" for i in range(1, 8))
+ARM = PANDA_JOINT_NAMES
 
 
 @pytest.fixture

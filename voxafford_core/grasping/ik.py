@@ -15,7 +15,8 @@ import numpy as np
 import pinocchio as pin
 
 from voxafford_core.config import check_positive, check_range, param
-from voxafford_core.grasping.trajectory import FRANKA_Q_LOWER, FRANKA_Q_UPPER, PANDA_JOINT_NAMES
+from voxafford_core.grasping.trajectory import FRANKA_Q_LOWER, FRANKA_Q_UPPER
+from voxafford_core.robot import PANDA_JOINT_NAMES
 
 # A comfortable "ready" pose, well inside every limit; used as the first IK seed after the
 # caller's own seed.

@@ -16,8 +16,7 @@ import numpy as np
 from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
 
 from voxafford_core.config import check_positive, check_range, param
-
-PANDA_JOINT_NAMES: tuple[str, ...] = tuple(f"panda_joint{i}" for i in range(1, 8))
+from voxafford_core.robot import PANDA_JOINT_NAMES
 
 # Franka's published joint limits (FR3/Panda datasheet); the pybullet_data URDF's are looser.
 FRANKA_Q_LOWER: tuple[float, ...] = (-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973)

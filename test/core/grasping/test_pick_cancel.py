@@ -10,6 +10,7 @@ from voxafford_core.grasping.ik import PANDA_READY_Q
 from voxafford_core.grasping.pick import execute_pick
 from voxafford_core.grasping.planner import GraspPlan
 from voxafford_core.grasping.trajectory import TrajectoryConfig, plan_segment
+from voxafford_core.robot import PANDA_JOINT_NAMES
 
 Q0 = np.asarray(PANDA_READY_Q)
 Q_GRASP = Q0 + np.array([0.2, 0.1, 0.0, 0.1, 0.0, -0.1, 0.0])
@@ -27,7 +28,7 @@ class RecordingArm(ArmInterface):
 
     @property
     def joint_names(self):
-        return tuple(f"panda_joint{i}" for i in range(1, 8))
+        return PANDA_JOINT_NAMES
 
     def joint_positions(self):
         return self.q.copy()
