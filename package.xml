@@ -43,6 +43,9 @@
   <exec_depend>python3-peft-pip</exec_depend>
   <exec_depend>python3-accelerate-pip</exec_depend>
   <exec_depend>tf2_ros</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>action_msgs</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
