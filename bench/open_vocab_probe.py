@@ -26,7 +26,7 @@ import torch
 from voxafford_core.build import build_voxafford
 from voxafford_core.data.affordances import AFFORDANCES, CATEGORY_AFFORDANCES
 from voxafford_core.data.instructions import make_instruction
-from voxafford_core.modeling.voxafford import ridge_regression
+from voxafford_core.training.fits import ridge_regression
 
 
 @torch.no_grad()
@@ -59,7 +59,7 @@ def probe_accuracy(
     mean, std = train_x.mean(0), train_x.std(0) + 1e-3
     onehot = torch.zeros(len(train_y), len(AFFORDANCES), dtype=torch.float64)
     onehot[torch.arange(len(train_y)), torch.as_tensor(train_y)] = 1.0
-    # The same regression as the prompt head's fit (VoxAfford.fit_prompt_head).
+    # The same regression as the prompt head's fit (training.fits.fit_prompt_head).
     weight, bias = ridge_regression((train_x - mean) / std, onehot, ridge)
     scores = (((test_x - mean) / std).double() @ weight.T + bias).numpy()
     right = 0

@@ -5,8 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from voxafford_core.build import PRESETS, build_voxafford, load_causal_lm, preset_config
+from voxafford_core.build import PRESETS, build_voxafford, preset_config
 from voxafford_core.modeling.config import LanguageModelConfig
+from voxafford_core.modeling.llm_source import load_causal_lm
 
 
 def test_registry_has_the_presets():

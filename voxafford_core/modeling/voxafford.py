@@ -56,24 +56,6 @@ STAGE_GROUPS: dict[int, tuple[str, ...]] = {
 }
 
 
-def ridge_regression(
-    features: torch.Tensor, targets: torch.Tensor, ridge: float, *, intercept: bool = True
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """``weight (D, F)``, ``bias (D,)`` (float64) minimising ``|f W^T + b - y|^2 + λ|W|^2`` for
-    ``features (Q, F)`` and ``targets (Q, D)``, with ``λ = ridge`` x the mean feature variance
-    (without ``intercept``: b = 0 and the mean square in place of the variance)."""
-    f, y = features.double(), targets.to(features.device).double()
-    f_mean, y_mean = f.mean(0), y.mean(0)
-    if not intercept:
-        f_mean, y_mean = torch.zeros_like(f_mean), torch.zeros_like(y_mean)
-    fc, yc = f - f_mean, y - y_mean
-    gram = fc.T @ fc
-    eye = torch.eye(gram.shape[0], dtype=gram.dtype, device=gram.device)
-    gram += ridge * gram.diagonal().mean().clamp_min(1e-12) * eye
-    weight = torch.linalg.solve(gram, fc.T @ yc).T
-    return weight, y_mean - weight @ f_mean
-
-
 @dataclass
 class VoxAffordOutput:
     """``logits (B, N)`` mask logits; ``lm_loss`` if answers were scored; ``aux`` extras."""
@@ -173,7 +155,7 @@ class TokenProjection(nn.Module):
 
     def hidden_features(self, states: torch.Tensor) -> torch.Tensor:
         """The standardised states through every layer but the last: ``forward`` is an affine
-        map of these (what :meth:`VoxAfford.fit_prompt_head` solves for)."""
+        map of these (what :func:`voxafford_core.training.fits.fit_prompt_head` solves for)."""
         x = (states - self.mean.to(states.dtype)) * self.inv_std.to(states.dtype)
         for layer in self.mlp.layers[:-1]:
             x = torch.nn.functional.gelu(layer(x))
@@ -341,133 +323,6 @@ class VoxAfford(nn.Module):
             prefix=prefix,
             prefix_cache=cache,
         )
-
-    @torch.no_grad()
-    def calibrate_token_projection(
-        self, points: torch.Tensor, instructions: Sequence[str], scene_index: torch.Tensor
-    ) -> bool:
-        """Measure the standardisation of :class:`TokenProjection` on training queries
-        (``points (B, N, 3)``, one scene index per instruction), once; returns whether it ran."""
-        if bool(self.token_projection.calibrated):
-            return False
-        scene = self.encode_scene(points).select(scene_index.to(points.device))
-        suffix = self.language_model.suffix_batch(
-            list(instructions), truncate_after_aff=True, device=points.device
-        )
-        hidden, _ = self.affordance_tokens(scene, suffix)
-        self.token_projection.calibrate(
-            self.language_model.gather_aff(hidden, suffix.aff_positions)
-        )
-        return True
-
-    @torch.no_grad()
-    def prompt_head_features(
-        self,
-        points: torch.Tensor,
-        instructions: Sequence[str],
-        scene_index: torch.Tensor,
-        *,
-        per_token: bool = False,
-    ) -> torch.Tensor:
-        """The token projection's hidden features of each query, averaged over its K tokens
-        ``(Q, hidden)``: ``mean_j T_j`` is an affine map of them (see :meth:`fit_prompt_head`).
-        With ``per_token`` each token's ``(Q, K, hidden)``: the projection's last layer maps
-        them to T."""
-        scene = self.encode_scene(points).select(scene_index.to(points.device))
-        suffix = self.language_model.suffix_batch(
-            list(instructions), truncate_after_aff=True, device=points.device
-        )
-        hidden, _ = self.affordance_tokens(scene, suffix)
-        states = self.language_model.gather_aff(hidden, suffix.aff_positions)
-        features = self.token_projection.hidden_features(states)
-        return features if per_token else features.mean(dim=1)
-
-    @torch.no_grad()
-    def fit_prompt_head(
-        self,
-        features: torch.Tensor,
-        targets: torch.Tensor,
-        norm_weight: torch.Tensor,
-        norm_bias: torch.Tensor,
-        *,
-        ridge: float = 1e-2,
-        aggregation_share: float = 0.0,
-    ) -> float:
-        """Initialise the prompt head by least squares so that each query's p_aff starts near
-        ``LayerNorm(target)`` (a linear probe fitted before fine-tuning, as LP-FT does).
-
-        ``features (Q, hidden)`` come from :meth:`prompt_head_features`; ``targets (Q, D)`` are
-        pre-normalisation prompts (stage 1's part prompts) and ``norm_weight`` / ``norm_bias
-        (D,)`` the affine part of their LayerNorm. The token projection's last layer becomes
-        the ridge solution from the features to the targets (``ridge`` relative to the mean
-        feature variance); the prompt's ``f_q`` and token aggregation are reset so that
-        ``p_aff = LayerNorm(mean_j T_j)`` while the fusion is the identity, the aggregation
-        carrying ``aggregation_share`` of it (:meth:`AffordancePrompt.reset_to_identity`; 0: a
-        zero aggregation). Returns the relative residual of the fit on these queries.
-        """
-        if features.dim() != 2 or targets.shape != (features.shape[0], self.config.decoder.dim):
-            raise ValueError(
-                f"need features (Q, hidden) and targets (Q, {self.config.decoder.dim}), got "
-                f"{tuple(features.shape)} and {tuple(targets.shape)}"
-            )
-        if features.shape[0] < 2 or not (
-            torch.isfinite(features).all() and torch.isfinite(targets).all()
-        ):
-            raise ValueError("fit_prompt_head needs at least two finite queries")
-        weight, bias = ridge_regression(features, targets, ridge)
-        last = self.token_projection.mlp.layers[-1]
-        last.weight.copy_(weight.to(last.weight))
-        last.bias.copy_(bias.to(last.bias))
-        self.prompt.reset_to_identity(norm_weight, norm_bias, share=aggregation_share)
-        y = targets.to(weight)
-        fit = features.to(weight) @ weight.T + bias
-        return float((fit - y).norm() / (y - y.mean(0)).norm().clamp_min(1e-12))
-
-    @torch.no_grad()
-    def fusion_fit_features(
-        self, points: torch.Tensor, tokens: torch.Tensor, scene_index: torch.Tensor
-    ) -> torch.Tensor:
-        """``alpha_j g_j / K`` ``(Q, K, D)`` for tokens T ``(Q, K, D)`` over ``points (B, N,
-        3)``: times the aggregation share and W_j, what the fusion adds to the prompt while the
-        prompt is at its reset (:meth:`fit_prompt_head`, :meth:`fit_fusion`)."""
-        memory = self.encode_scene(points).memory.select(scene_index.to(points.device))
-        retrieved = self.fusion.retrieve(tokens, memory)
-        alpha = self.fusion.gate_values(tokens, retrieved)
-        return alpha.unsqueeze(-1) * retrieved / tokens.shape[1]
-
-    @torch.no_grad()
-    def fit_fusion(
-        self,
-        features: torch.Tensor,
-        residuals: torch.Tensor,
-        *,
-        share: float,
-        ridge: float = 1e-1,
-    ) -> float:
-        """Initialise the fusion's ``W_j`` by least squares so that what it adds to the prompt
-        starts at ``residuals (Q, D)``, each query's target minus its fitted prompt before
-        normalisation (:meth:`fit_prompt_head`, whose token aggregation must carry ``share >
-        0``: with the prompt at that reset, p_aff = LayerNorm(mean_j T_j + share sum_j
-        features_j W_j^T)). ``features (Q, K, D)`` from :meth:`fusion_fit_features`. Returns
-        the relative residual of the fit on these queries.
-        """
-        ab = self.config.ablation
-        if not ab.use_fusion or ab.prompt_tokens != "enhanced":
-            raise ValueError("fit_fusion needs the fusion on and the prompt built from T_hat")
-        if not 0.0 < share < 1.0:
-            raise ValueError(f"fit_fusion needs a token-aggregation share in (0, 1), got {share}")
-        q, k, d = features.shape
-        if k != len(self.fusion.W) or residuals.shape != (q, d) or q < 2:
-            raise ValueError(
-                f"need features (Q >= 2, {len(self.fusion.W)}, D) and residuals (Q, D), got "
-                f"{tuple(features.shape)} and {tuple(residuals.shape)}"
-            )
-        x = share * features.reshape(q, k * d)
-        weight, _ = ridge_regression(x, residuals, ridge, intercept=False)
-        for j, w in enumerate(self.fusion.W):
-            w.weight.copy_(weight[:, j * d : (j + 1) * d].to(w.weight))
-        y = residuals.to(weight)
-        return float((x.to(weight) @ weight.T - y).norm() / y.norm().clamp_min(1e-12))
 
     # ----------------------------------------------------------------------------- query
     def affordance_tokens(

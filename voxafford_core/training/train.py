@@ -34,6 +34,7 @@ from voxafford_core.data.affordances import CATEGORY_AFFORDANCES
 from voxafford_core.data.instructions import unname_object
 from voxafford_core.data.shapes import CATEGORIES
 from voxafford_core.point_ops import normalize_unit_sphere, voxelize
+from voxafford_core.training import fits
 from voxafford_core.training.config import STAGES, StageConfig, TrainConfig, load_config
 from voxafford_core.training.data import (
     affordance_groups,
@@ -63,7 +64,6 @@ PART_PROMPTS_FILE = "part_prompts.safetensors"  # stage 1's learned part prompts
 # stage.injection_lr_scale x lr, by default the query path's too.
 QUERY_PATH = ("lora", "aff_tokens", "scene_projector", "token_projection", "propagation")
 PROMPT_FIT_SHAPES = 480  # shapes whose queries fit the prompt head (stage2.fit_prompt_head)
-RIDGES = (1e-3, 1e-2, 1e-1, 1.0, 10.0)  # candidate ridges of the prompt-head fit, relative
 CALIBRATION_SHAPES = 16  # shapes whose queries calibrate the token projection (TokenProjection)
 
 
@@ -253,7 +253,7 @@ def prompt_targets(
 
 def _fit_prompt_head(cfg, model, accelerator, groups, draw, part_prompts, raw_targets, teachers):
     """Least-squares start of the prompt head on PROMPT_FIT_SHAPES shapes' queries (the same in
-    every process): see :meth:`VoxAfford.fit_prompt_head`; with ``stage2.fit_fusion`` then the
+    every process): see :func:`fits.fit_prompt_head`; with ``stage2.fit_fusion`` then the
     fusion's on the same queries (:func:`_fit_fusion`)."""
     gen = torch.Generator().manual_seed(cfg.seed + 1)
     order = np.random.default_rng([cfg.seed, 98]).permutation(len(groups))[:PROMPT_FIT_SHAPES]
@@ -266,8 +266,8 @@ def _fit_prompt_head(cfg, model, accelerator, groups, draw, part_prompts, raw_ta
         chunks, desc="[stage2] fitting the prompt head", disable=not accelerator.is_main_process
     ):
         pts, instructions, _, scene_index, chosen = draw(order[start : start + 16], gen)
-        per_token = model.prompt_head_features(
-            pts.to(dev), instructions, scene_index.to(dev), per_token=True
+        per_token = fits.prompt_head_features(
+            model, pts.to(dev), instructions, scene_index.to(dev), per_token=True
         )
         features.append(per_token.mean(dim=1))
         targets.append(raw_targets[chosen])
@@ -278,8 +278,9 @@ def _fit_prompt_head(cfg, model, accelerator, groups, draw, part_prompts, raw_ta
     valid = teachers[1][torch.tensor(picked, device=dev)].cpu()
     features, targets = torch.cat(features).cpu()[valid], torch.cat(targets).cpu()[valid]
     shape_of = torch.tensor([j for j, f in enumerate(counts) for _ in range(f)])[valid]
-    ridge, table = _choose_ridge(features, targets, shape_of, part_prompts)
-    residual = model.fit_prompt_head(
+    ridge, table = fits.choose_ridge(features, targets, shape_of, part_prompts)
+    residual = fits.fit_prompt_head(
+        model,
         features.to(dev),
         targets.to(dev),
         part_prompts.norm_weight,
@@ -300,7 +301,7 @@ def _fit_fusion(cfg, model, accelerator, batches, valid, targets, shape_of, part
     """Least-squares start of the fusion's W_j (``stage2.fit_fusion``) on the prompt head's
     queries, after its fit: the gates open to 0.5 and each query's enhanced tokens start to
     carry what its fitted prompt misses of its target, from the geometry they retrieve
-    (:meth:`VoxAfford.fit_fusion`). The ridge is chosen on held-out shapes, as the head's."""
+    (:func:`fits.fit_fusion`). The ridge is chosen on held-out shapes, as the head's."""
     dev = accelerator.device
     last = model.token_projection.mlp.layers[-1]
     model.fusion.open_gates()
@@ -311,52 +312,22 @@ def _fit_fusion(cfg, model, accelerator, batches, valid, targets, shape_of, part
             batches, desc="[stage2] fitting the fusion", disable=not accelerator.is_main_process
         ):
             tokens = last(per_token.to(dev))
-            fusion_features.append(model.fusion_fit_features(pts.to(dev), tokens, scene_index))
+            fusion_features.append(
+                fits.fusion_fit_features(model, pts.to(dev), tokens, scene_index)
+            )
             means.append(tokens.mean(dim=1))
     x = torch.cat(fusion_features).cpu()[valid]
     base = torch.cat(means).cpu()[valid]
     residuals = targets.float() - base
-    ridge, table = _choose_ridge(
+    ridge, table = fits.choose_ridge(
         share * x.reshape(len(x), -1), targets, shape_of, part_prompts, base=base, intercept=False
     )
-    relative = model.fit_fusion(x.to(dev), residuals.to(dev), share=share, ridge=ridge)
+    relative = fits.fit_fusion(model, x.to(dev), residuals.to(dev), share=share, ridge=ridge)
     accelerator.print(
         f"[stage2] fusion fitted to {len(x)} queries' residuals: held-out alignment (none: "
         f"without the fusion) by ridge {table}; chose {ridge:g}; relative residual "
         f"{relative:.3f}"
     )
-
-
-def _choose_ridge(
-    features, targets, shape_of, part_prompts, *, base=None, intercept=True
-) -> tuple[float, dict]:
-    """The ridge of RIDGES with the lowest alignment on held-out shapes (a fifth of them), for
-    prompts ``base + f W^T (+ b)`` fitted to ``targets`` (``base``: what the fit adds to, 0 by
-    default). With a ``base`` the table also holds ``"none"``, its alignment alone."""
-    from voxafford_core.modeling.voxafford import ridge_regression
-
-    held = shape_of % 5 == 0
-    if held.all() or not held.any():
-        return RIDGES[len(RIDGES) // 2], {}
-    target_prompts = part_prompts.normalise(targets[held].float())
-
-    def alignment(fit):
-        return round(float((part_prompts.normalise(fit) - target_prompts).pow(2).mean()), 3)
-
-    table = {}
-    if base is None:
-        base = torch.zeros_like(targets, dtype=torch.float32)
-    else:
-        base = base.float()
-        table["none"] = alignment(base[held])
-
-    residuals = targets.float() - base
-    for ridge in RIDGES:
-        weight, bias = ridge_regression(
-            features[~held], residuals[~held], ridge, intercept=intercept
-        )
-        table[ridge] = alignment(base[held] + (features[held].double() @ weight.T + bias).float())
-    return min((r for r in table if r != "none"), key=table.get), table
 
 
 def _alignment(prompt: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
@@ -486,7 +457,9 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
         pts, instructions, _, scene_index, _ = draw(calib[:CALIBRATION_SHAPES], gen)
         was_training = model.training
         model.eval()
-        model.calibrate_token_projection(pts.to(accelerator.device), instructions, scene_index)
+        fits.calibrate_token_projection(
+            model, pts.to(accelerator.device), instructions, scene_index
+        )
         model.train(was_training)
         accelerator.print(
             f"[stage{stage}] token projection calibrated: {len(instructions)} queries"

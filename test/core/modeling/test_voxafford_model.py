@@ -7,6 +7,7 @@ import torch
 from modeling_helpers import cloud, perturb_zero_inits, tiny
 
 from voxafford_core.modeling.language_model import DEFAULT_ANSWER, default_answer
+from voxafford_core.training import fits
 
 
 @pytest.fixture(scope="module")
@@ -275,7 +276,7 @@ def test_token_projection_calibration_standardises_the_states_once():
     pts = cloud(2)
     texts = ["grasp the mug", "pour", "cut it", "open"]
     index = torch.tensor([0, 0, 1, 1])
-    assert model.calibrate_token_projection(pts, texts, index)
+    assert fits.calibrate_token_projection(model, pts, texts, index)
     scene = model.encode_scene(pts).select(index)
     suffix = model.language_model.suffix_batch(texts, truncate_after_aff=True)
     with torch.no_grad():
@@ -286,7 +287,9 @@ def test_token_projection_calibration_standardises_the_states_once():
     assert z.std(0).mean() == pytest.approx(1.0, abs=0.05)
     # Once calibrated it stays, and the statistics travel in the trainable state.
     mean = proj.mean.clone()
-    assert not model.calibrate_token_projection(pts[:1], ["pour", "grasp"], torch.tensor([0, 0]))
+    assert not fits.calibrate_token_projection(
+        model, pts[:1], ["pour", "grasp"], torch.tensor([0, 0])
+    )
     assert torch.equal(proj.mean, mean)
     state = model.trainable_state_dict()
     assert {"token_projection.mean", "token_projection.inv_std"} <= set(state)
@@ -310,12 +313,12 @@ def test_fitted_prompt_head_makes_each_query_prompt_its_target():
         1.0 + 0.1 * torch.randn(dim, generator=gen),
         0.1 * torch.randn(dim, generator=gen),
     )
-    features = model.prompt_head_features(pts, texts, index)
+    features = fits.prompt_head_features(model, pts, texts, index)
     assert features.shape == (len(texts), model.token_projection.mlp.layers[-1].in_features)
     expected = torch.nn.functional.layer_norm(targets, (dim,), norm_w, norm_b)
     for share in (0.0, 0.5):
-        residual = model.fit_prompt_head(
-            features, targets, norm_w, norm_b, ridge=1e-9, aggregation_share=share
+        residual = fits.fit_prompt_head(
+            model, features, targets, norm_w, norm_b, ridge=1e-9, aggregation_share=share
         )
         assert residual < 1e-3  # six queries, more features than queries: an exact fit
         with torch.no_grad():
@@ -330,11 +333,13 @@ def test_fitted_prompt_head_makes_each_query_prompt_its_target():
         assert (min(grads) > 1e-6) if share else (max(grads) == 0.0)
     model.zero_grad()
     # A heavy ridge shrinks the fit towards the mean target: the residual grows.
-    assert model.fit_prompt_head(features, targets, norm_w, norm_b, ridge=1e3) > 0.5
+    assert fits.fit_prompt_head(model, features, targets, norm_w, norm_b, ridge=1e3) > 0.5
     with pytest.raises(ValueError, match="targets"):
-        model.fit_prompt_head(features, targets[:, :3], norm_w, norm_b)
+        fits.fit_prompt_head(model, features, targets[:, :3], norm_w, norm_b)
     with pytest.raises(ValueError, match="finite"):
-        model.fit_prompt_head(features, torch.full_like(targets, float("nan")), norm_w, norm_b)
+        fits.fit_prompt_head(
+            model, features, torch.full_like(targets, float("nan")), norm_w, norm_b
+        )
 
 
 def test_fitted_fusion_carries_what_the_fitted_head_misses():
@@ -353,19 +358,21 @@ def test_fitted_fusion_carries_what_the_fitted_head_misses():
     gen = torch.Generator().manual_seed(7)
     targets = torch.randn(len(texts), dim, generator=gen)
     norm_w, norm_b = torch.ones(dim), torch.zeros(dim)
-    per_token = model.prompt_head_features(pts, texts, index, per_token=True)
+    per_token = fits.prompt_head_features(model, pts, texts, index, per_token=True)
     assert per_token.shape[:2] == (len(texts), model.config.num_aff_tokens)
-    torch.testing.assert_close(per_token.mean(1), model.prompt_head_features(pts, texts, index))
+    torch.testing.assert_close(
+        per_token.mean(1), fits.prompt_head_features(model, pts, texts, index)
+    )
     assert (
-        model.fit_prompt_head(
-            per_token.mean(1), targets, norm_w, norm_b, ridge=1e3, aggregation_share=0.5
+        fits.fit_prompt_head(
+            model, per_token.mean(1), targets, norm_w, norm_b, ridge=1e3, aggregation_share=0.5
         )
         > 0.5
     )
     model.fusion.open_gates()
     with torch.no_grad():
         tokens = model.token_projection.mlp.layers[-1](per_token)
-    features = model.fusion_fit_features(pts, tokens, index)
+    features = fits.fusion_fit_features(model, pts, tokens, index)
     residuals = targets - tokens.mean(1)
     with torch.no_grad():
         before = model(pts, texts, labels_text=False, scene_index=index).aux
@@ -373,7 +380,7 @@ def test_fitted_fusion_carries_what_the_fitted_head_misses():
     # Without scene input the tokens of a text are the same in both scenes: only the
     # retrieved geometry can tell the two targets of one text apart.
     torch.testing.assert_close(before["tokens"][:3], before["tokens"][3:])
-    assert model.fit_fusion(features, residuals, share=0.5, ridge=1e-9) < 0.02
+    assert fits.fit_fusion(model, features, residuals, share=0.5, ridge=1e-9) < 0.02
     expected = torch.nn.functional.layer_norm(targets, (dim,), norm_w, norm_b)
     with torch.no_grad():
         out = model(pts, texts, labels_text=False, scene_index=index).aux
@@ -381,11 +388,11 @@ def test_fitted_fusion_carries_what_the_fitted_head_misses():
     assert float((out["prompt"][:, 0] - expected).abs().max()) < 0.05
     assert float((before["prompt"][:, 0] - expected).abs().max()) > 1.0
     with pytest.raises(ValueError, match="share"):
-        model.fit_fusion(features, residuals, share=0.0)
+        fits.fit_fusion(model, features, residuals, share=0.0)
     with pytest.raises(ValueError, match="residuals"):
-        model.fit_fusion(features, residuals[:, :3], share=0.5)
+        fits.fit_fusion(model, features, residuals[:, :3], share=0.5)
     with pytest.raises(ValueError, match="fusion on"):
-        tiny(ablation={"use_fusion": False}).fit_fusion(features, residuals, share=0.5)
+        fits.fit_fusion(tiny(ablation={"use_fusion": False}), features, residuals, share=0.5)
 
 
 def test_without_scene_input_only_the_fusion_makes_tokens_depend_on_the_scene():

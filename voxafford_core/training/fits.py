@@ -1,0 +1,200 @@
+"""Least-squares starts of the query path, fitted on training queries before stage 2.
+
+Data-dependent initialisations, as a linear probe before fine-tuning (LP-FT): the token
+projection's standardisation (:func:`calibrate_token_projection`), the prompt head
+(:func:`fit_prompt_head` on :func:`prompt_head_features`) and the fusion's W_j
+(:func:`fit_fusion` on :func:`fusion_fit_features`), each ridge chosen on held-out shapes
+(:func:`choose_ridge`). Every function takes the model and changes only its parameters and
+buffers; the model's forward pass is that of paper Fig. 2 either way.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import torch
+
+if TYPE_CHECKING:
+    from voxafford_core.modeling.voxafford import VoxAfford
+
+RIDGES = (1e-3, 1e-2, 1e-1, 1.0, 10.0)  # candidate ridges of the prompt-head fit, relative
+
+
+def ridge_regression(
+    features: torch.Tensor, targets: torch.Tensor, ridge: float, *, intercept: bool = True
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``weight (D, F)``, ``bias (D,)`` (float64) minimising ``|f W^T + b - y|^2 + λ|W|^2`` for
+    ``features (Q, F)`` and ``targets (Q, D)``, with ``λ = ridge`` x the mean feature variance
+    (without ``intercept``: b = 0 and the mean square in place of the variance)."""
+    f, y = features.double(), targets.to(features.device).double()
+    f_mean, y_mean = f.mean(0), y.mean(0)
+    if not intercept:
+        f_mean, y_mean = torch.zeros_like(f_mean), torch.zeros_like(y_mean)
+    fc, yc = f - f_mean, y - y_mean
+    gram = fc.T @ fc
+    eye = torch.eye(gram.shape[0], dtype=gram.dtype, device=gram.device)
+    gram += ridge * gram.diagonal().mean().clamp_min(1e-12) * eye
+    weight = torch.linalg.solve(gram, fc.T @ yc).T
+    return weight, y_mean - weight @ f_mean
+
+
+def choose_ridge(
+    features, targets, shape_of, part_prompts, *, base=None, intercept=True
+) -> tuple[float, dict]:
+    """The ridge of RIDGES with the lowest alignment on held-out shapes (a fifth of them), for
+    prompts ``base + f W^T (+ b)`` fitted to ``targets`` (``base``: what the fit adds to, 0 by
+    default). With a ``base`` the table also holds ``"none"``, its alignment alone."""
+    held = shape_of % 5 == 0
+    if held.all() or not held.any():
+        return RIDGES[len(RIDGES) // 2], {}
+    target_prompts = part_prompts.normalise(targets[held].float())
+
+    def alignment(fit):
+        return round(float((part_prompts.normalise(fit) - target_prompts).pow(2).mean()), 3)
+
+    table = {}
+    if base is None:
+        base = torch.zeros_like(targets, dtype=torch.float32)
+    else:
+        base = base.float()
+        table["none"] = alignment(base[held])
+
+    residuals = targets.float() - base
+    for ridge in RIDGES:
+        weight, bias = ridge_regression(
+            features[~held], residuals[~held], ridge, intercept=intercept
+        )
+        table[ridge] = alignment(base[held] + (features[held].double() @ weight.T + bias).float())
+    return min((r for r in table if r != "none"), key=table.get), table
+
+
+@torch.no_grad()
+def calibrate_token_projection(
+    model: VoxAfford, points: torch.Tensor, instructions: Sequence[str], scene_index: torch.Tensor
+) -> bool:
+    """Measure the standardisation of the model's ``TokenProjection`` on training queries
+    (``points (B, N, 3)``, one scene index per instruction), once; returns whether it ran."""
+    if bool(model.token_projection.calibrated):
+        return False
+    scene = model.encode_scene(points).select(scene_index.to(points.device))
+    suffix = model.language_model.suffix_batch(
+        list(instructions), truncate_after_aff=True, device=points.device
+    )
+    hidden, _ = model.affordance_tokens(scene, suffix)
+    model.token_projection.calibrate(model.language_model.gather_aff(hidden, suffix.aff_positions))
+    return True
+
+
+@torch.no_grad()
+def prompt_head_features(
+    model: VoxAfford,
+    points: torch.Tensor,
+    instructions: Sequence[str],
+    scene_index: torch.Tensor,
+    *,
+    per_token: bool = False,
+) -> torch.Tensor:
+    """The token projection's hidden features of each query, averaged over its K tokens
+    ``(Q, hidden)``: ``mean_j T_j`` is an affine map of them (see :func:`fit_prompt_head`).
+    With ``per_token`` each token's ``(Q, K, hidden)``: the projection's last layer maps
+    them to T."""
+    scene = model.encode_scene(points).select(scene_index.to(points.device))
+    suffix = model.language_model.suffix_batch(
+        list(instructions), truncate_after_aff=True, device=points.device
+    )
+    hidden, _ = model.affordance_tokens(scene, suffix)
+    states = model.language_model.gather_aff(hidden, suffix.aff_positions)
+    features = model.token_projection.hidden_features(states)
+    return features if per_token else features.mean(dim=1)
+
+
+@torch.no_grad()
+def fit_prompt_head(
+    model: VoxAfford,
+    features: torch.Tensor,
+    targets: torch.Tensor,
+    norm_weight: torch.Tensor,
+    norm_bias: torch.Tensor,
+    *,
+    ridge: float = 1e-2,
+    aggregation_share: float = 0.0,
+) -> float:
+    """Initialise the prompt head by least squares so that each query's p_aff starts near
+    ``LayerNorm(target)`` (a linear probe fitted before fine-tuning, as LP-FT does).
+
+    ``features (Q, hidden)`` come from :func:`prompt_head_features`; ``targets (Q, D)`` are
+    pre-normalisation prompts (stage 1's part prompts) and ``norm_weight`` / ``norm_bias
+    (D,)`` the affine part of their LayerNorm. The token projection's last layer becomes
+    the ridge solution from the features to the targets (``ridge`` relative to the mean
+    feature variance); the prompt's ``f_q`` and token aggregation are reset so that
+    ``p_aff = LayerNorm(mean_j T_j)`` while the fusion is the identity, the aggregation
+    carrying ``aggregation_share`` of it (:meth:`AffordancePrompt.reset_to_identity`; 0: a
+    zero aggregation). Returns the relative residual of the fit on these queries.
+    """
+    dim = model.config.decoder.dim
+    if features.dim() != 2 or targets.shape != (features.shape[0], dim):
+        raise ValueError(
+            f"need features (Q, hidden) and targets (Q, {dim}), got "
+            f"{tuple(features.shape)} and {tuple(targets.shape)}"
+        )
+    if features.shape[0] < 2 or not (
+        torch.isfinite(features).all() and torch.isfinite(targets).all()
+    ):
+        raise ValueError("fit_prompt_head needs at least two finite queries")
+    weight, bias = ridge_regression(features, targets, ridge)
+    last = model.token_projection.mlp.layers[-1]
+    last.weight.copy_(weight.to(last.weight))
+    last.bias.copy_(bias.to(last.bias))
+    model.prompt.reset_to_identity(norm_weight, norm_bias, share=aggregation_share)
+    y = targets.to(weight)
+    fit = features.to(weight) @ weight.T + bias
+    return float((fit - y).norm() / (y - y.mean(0)).norm().clamp_min(1e-12))
+
+
+@torch.no_grad()
+def fusion_fit_features(
+    model: VoxAfford, points: torch.Tensor, tokens: torch.Tensor, scene_index: torch.Tensor
+) -> torch.Tensor:
+    """``alpha_j g_j / K`` ``(Q, K, D)`` for tokens T ``(Q, K, D)`` over ``points (B, N,
+    3)``: times the aggregation share and W_j, what the fusion adds to the prompt while the
+    prompt is at its reset (:func:`fit_prompt_head`, :func:`fit_fusion`)."""
+    memory = model.encode_scene(points).memory.select(scene_index.to(points.device))
+    retrieved = model.fusion.retrieve(tokens, memory)
+    alpha = model.fusion.gate_values(tokens, retrieved)
+    return alpha.unsqueeze(-1) * retrieved / tokens.shape[1]
+
+
+@torch.no_grad()
+def fit_fusion(
+    model: VoxAfford,
+    features: torch.Tensor,
+    residuals: torch.Tensor,
+    *,
+    share: float,
+    ridge: float = 1e-1,
+) -> float:
+    """Initialise the fusion's ``W_j`` by least squares so that what it adds to the prompt
+    starts at ``residuals (Q, D)``, each query's target minus its fitted prompt before
+    normalisation (:func:`fit_prompt_head`, whose token aggregation must carry ``share >
+    0``: with the prompt at that reset, p_aff = LayerNorm(mean_j T_j + share sum_j
+    features_j W_j^T)). ``features (Q, K, D)`` from :func:`fusion_fit_features`. Returns
+    the relative residual of the fit on these queries.
+    """
+    ab = model.config.ablation
+    if not ab.use_fusion or ab.prompt_tokens != "enhanced":
+        raise ValueError("fit_fusion needs the fusion on and the prompt built from T_hat")
+    if not 0.0 < share < 1.0:
+        raise ValueError(f"fit_fusion needs a token-aggregation share in (0, 1), got {share}")
+    q, k, d = features.shape
+    if k != len(model.fusion.W) or residuals.shape != (q, d) or q < 2:
+        raise ValueError(
+            f"need features (Q >= 2, {len(model.fusion.W)}, D) and residuals (Q, D), got "
+            f"{tuple(features.shape)} and {tuple(residuals.shape)}"
+        )
+    x = share * features.reshape(q, k * d)
+    weight, _ = ridge_regression(x, residuals, ridge, intercept=False)
+    for j, w in enumerate(model.fusion.W):
+        w.weight.copy_(weight[:, j * d : (j + 1) * d].to(w.weight))
+    y = residuals.to(weight)
+    return float((x.to(weight) @ weight.T - y).norm() / y.norm().clamp_min(1e-12))
