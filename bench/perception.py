@@ -41,17 +41,44 @@ from voxafford_core.perception import PerceptionConfig, PerceptionPipeline
 from voxafford_core.perception.synthetic import render_scene
 
 
+class Laps:
+    """Stage timings in ms: each call ``lap(name)`` records the time since the previous call
+    (or since construction); :meth:`total` adds ``"total"``, the time since construction."""
+
+    def __init__(self) -> None:
+        self.times: dict[str, float] = {}
+        self.start = self.tick = time.perf_counter()
+
+    def __call__(self, name: str) -> None:
+        now = time.perf_counter()
+        self.times[name] = (now - self.tick) * 1e3
+        self.tick = now
+
+    def total(self) -> dict[str, float]:
+        """The stage timings with ``"total"`` added."""
+        self.times["total"] = (time.perf_counter() - self.start) * 1e3
+        return self.times
+
+
+def nearest_cluster(points: np.ndarray, labels: np.ndarray, cfg: PerceptionConfig) -> np.ndarray:
+    """The cluster of ``points`` ``(N, 3)`` (``labels`` ``(N,)``, -1 for noise) whose size is
+    within ``cfg.cluster_min_points .. cfg.cluster_max_points`` and whose xy centroid is
+    nearest ``cfg.workspace_centre``; ``(K, 3)``, or ``(0, 3)`` when no cluster qualifies."""
+    centre = np.asarray(cfg.workspace_centre)[:2]
+    best, best_dist = None, np.inf
+    for lab in range(labels.max() + 1 if len(labels) else 0):
+        members = points[labels == lab]
+        if not cfg.cluster_min_points <= len(members) <= cfg.cluster_max_points:
+            continue
+        dist = np.linalg.norm(members[:, :2].mean(axis=0) - centre)
+        if dist < best_dist:
+            best, best_dist = members, dist
+    return best if best is not None else np.zeros((0, 3))
+
+
 def naive_open3d(scene, cfg: PerceptionConfig) -> tuple[np.ndarray, dict[str, float]]:
     """The textbook Open3D chain; returns the target's points ``(K, 3)`` and stage timings."""
-    times: dict[str, float] = {}
-    start = tick = time.perf_counter()
-
-    def lap(name: str) -> None:
-        nonlocal tick
-        now = time.perf_counter()
-        times[name] = (now - tick) * 1e3
-        tick = now
-
+    lap = Laps()
     fused = o3d.geometry.PointCloud()
     for frame, cloud in scene.clouds.items():
         pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud.astype(np.float64)))
@@ -80,18 +107,9 @@ def naive_open3d(scene, cfg: PerceptionConfig) -> tuple[np.ndarray, dict[str, fl
     rest = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(above))
     labels = np.asarray(rest.cluster_dbscan(eps=cfg.cluster_eps, min_points=10))
     lap("dbscan")
-    centre = np.asarray(cfg.workspace_centre)[:2]
-    best, best_dist = None, np.inf
-    for lab in range(labels.max() + 1 if len(labels) else 0):
-        members = above[labels == lab]
-        if not cfg.cluster_min_points <= len(members) <= cfg.cluster_max_points:
-            continue
-        dist = np.linalg.norm(members[:, :2].mean(axis=0) - centre)
-        if dist < best_dist:
-            best, best_dist = members, dist
+    best = nearest_cluster(above, labels, cfg)
     lap("select")
-    times["total"] = (time.perf_counter() - start) * 1e3
-    return (best if best is not None else np.zeros((0, 3))), times
+    return best, lap.total()
 
 
 def equal_open3d(
@@ -100,15 +118,7 @@ def equal_open3d(
     """Open3D (tensor API, float32) with the pipeline's parameters and work; see the module
     docstring. Returns the target's points ``(K, 3)`` and stage timings."""
     o3c = o3d.core
-    times: dict[str, float] = {}
-    start = tick = time.perf_counter()
-
-    def lap(name: str) -> None:
-        nonlocal tick
-        now = time.perf_counter()
-        times[name] = (now - tick) * 1e3
-        tick = now
-
+    lap = Laps()
     box = o3d.t.geometry.AxisAlignedBoundingBox(
         o3c.Tensor(np.asarray(cfg.workspace_min, dtype=np.float32)),
         o3c.Tensor(np.asarray(cfg.workspace_max, dtype=np.float32)),
@@ -147,18 +157,9 @@ def equal_open3d(
     rest = above.point.positions.numpy()
     labels = above.cluster_dbscan(eps=cfg.cluster_eps, min_points=1).numpy()
     lap("cluster")
-    centre = np.asarray(cfg.workspace_centre)[:2]
-    best, best_dist = None, np.inf
-    for lab in range(labels.max() + 1 if len(labels) else 0):
-        members = rest[labels == lab]
-        if not cfg.cluster_min_points <= len(members) <= cfg.cluster_max_points:
-            continue
-        dist = np.linalg.norm(members[:, :2].mean(axis=0) - centre)
-        if dist < best_dist:
-            best, best_dist = members, dist
+    best = nearest_cluster(rest, labels, cfg)
     lap("select")
-    times["total"] = (time.perf_counter() - start) * 1e3
-    return (best if best is not None else np.zeros((0, 3))), times
+    return best, lap.total()
 
 
 def overlap(a: np.ndarray, b: np.ndarray, radius: float) -> tuple[float, float, float]:

@@ -17,6 +17,29 @@ ELEVATION, AZIMUTH = 25.0, -60.0
 """The fixed viewpoint (degrees) of every panel."""
 
 
+def square_3d_axes(ax, lim: float, elev: float, azim: float) -> None:
+    """Set a 3D matplotlib axes ``ax`` to the view ``elev`` / ``azim`` (degrees), equal axes
+    over ``[-lim, lim]`` on x, y and z, with no axis lines or ticks."""
+    ax.view_init(elev=elev, azim=azim)
+    ax.set_box_aspect((1, 1, 1))
+    for setter in (ax.set_xlim, ax.set_ylim, ax.set_zlim):
+        setter(-lim, lim)
+    ax.set_axis_off()
+
+
+def save_figure(fig, path: str | Path) -> Path:
+    """Lay out matplotlib figure ``fig``, write it to ``path`` (creating its folder) and close
+    it. Returns the path."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def render_masks(
     points: Sequence[np.ndarray],
     gts: Sequence[np.ndarray],
@@ -56,19 +79,10 @@ def render_masks(
                 s=2,
                 linewidths=0,
             )
-            ax.view_init(elev=ELEVATION, azim=AZIMUTH)
-            ax.set_box_aspect((1, 1, 1))
             lim = float(np.abs(pts).max()) or 1.0
-            for setter in (ax.set_xlim, ax.set_ylim, ax.set_zlim):
-                setter(-lim, lim)
-            ax.set_axis_off()
+            square_3d_axes(ax, lim, ELEVATION, AZIMUTH)
             ax.set_title(f"{title}\n{label}" if c == 0 else label, fontsize=8)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def render_instances(

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from action_msgs.msg import GoalStatus
 from rclpy.action import ActionClient
+from rclpy.action.client import ClientGoalHandle
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -100,9 +101,9 @@ def real_time_loop(ros_context, tmp_path):
     loop.close()
 
 
-@pytest.mark.slow
-def test_pick_the_mug_by_its_handle(loop, wait_until) -> None:
-    """The ~/pick action: feedback per stage, then a lift the simulator confirms."""
+def send_pick(loop, wait_until) -> tuple[ClientGoalHandle, list[PickAction.Feedback]]:
+    """Send the ~/pick goal for ``QUERY`` and assert that it is accepted. Returns the goal's
+    handle and the list that its feedback messages are appended to as they arrive."""
     assert loop.action.wait_for_server(timeout_sec=20)
     feedback: list[PickAction.Feedback] = []
     sent = loop.action.send_goal_async(
@@ -111,6 +112,13 @@ def test_pick_the_mug_by_its_handle(loop, wait_until) -> None:
     assert wait_until(sent.done, timeout_s=30)
     handle = sent.result()
     assert handle.accepted
+    return handle, feedback
+
+
+@pytest.mark.slow
+def test_pick_the_mug_by_its_handle(loop, wait_until) -> None:
+    """The ~/pick action: feedback per stage, then a lift the simulator confirms."""
+    handle, feedback = send_pick(loop, wait_until)
     done = handle.get_result_async()
     assert wait_until(done.done, timeout_s=400), "no result from the ~/pick action"
     status, result = done.result().status, done.result().result
@@ -141,14 +149,7 @@ def test_pick_the_mug_by_its_handle(loop, wait_until) -> None:
 @pytest.mark.slow
 def test_cancel_holds_the_arm_and_says_where_it_stopped(real_time_loop, wait_until) -> None:
     loop = real_time_loop
-    assert loop.action.wait_for_server(timeout_sec=20)
-    feedback: list[PickAction.Feedback] = []
-    sent = loop.action.send_goal_async(
-        PickAction.Goal(query=QUERY), feedback_callback=lambda m: feedback.append(m.feedback)
-    )
-    assert wait_until(sent.done, timeout_s=30)
-    handle = sent.result()
-    assert handle.accepted
+    handle, feedback = send_pick(loop, wait_until)
     assert wait_until(lambda: any(f.message == "approach" for f in feedback), timeout_s=120)
     time.sleep(1.0)  # well into the approach: the arm is moving
     moving = np.abs(joint_state_to_arrays(loop.states[-1], PANDA_JOINT_NAMES).velocities).max()

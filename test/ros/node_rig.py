@@ -4,21 +4,28 @@ The node spins in a multi-threaded executor of one Context; three synthetic dept
 service clients and any subscribers live on a second Context with its own executor. The two are
 separate DDS participants, so every cloud, request and parameter change crosses DDS (loopback),
 as it would between processes. Used by the parameter and diagnostics tests.
+
+``stops_cleanly`` interrupts a node started as its own process, for the tests that start one.
 """
 
 from __future__ import annotations
 
 import itertools
+import os
+import signal
+import subprocess
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import SetParametersResult
 from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
 from rclpy.context import Context
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import Executor, MultiThreadedExecutor
+from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import PointCloud2
@@ -38,6 +45,24 @@ def wait_until(predicate: Callable[[], bool], timeout_s: float = 30.0) -> bool:
             return True
         time.sleep(0.02)
     return predicate()
+
+
+@contextmanager
+def stops_cleanly(proc: subprocess.Popen, executor: Executor, node: Node) -> Iterator[None]:
+    """Run the block, then SIGINT ``proc``'s process group (started with
+    ``start_new_session=True``, output piped as text), collect its output, shut ``executor``
+    down and destroy ``node``. When the block succeeded, assert that the process exited with
+    code 0 and printed no traceback (the assertion shows the last 3000 characters of output).
+    """
+    try:
+        yield
+    finally:
+        os.killpg(proc.pid, signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
+        executor.shutdown()
+        node.destroy_node()
+    assert proc.returncode == 0, out[-3000:]
+    assert "Traceback" not in out, out[-3000:]
 
 
 class NodeRig:

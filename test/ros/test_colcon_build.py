@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import re
-import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -60,6 +59,7 @@ def test_readme_colcon_build_then_the_installed_node_answers(
     tmp_path, ros_context, spin_until
 ) -> None:
     import rclpy
+    from node_rig import stops_cleanly
 
     from voxafford_interfaces.srv import DetectAffordance
 
@@ -106,7 +106,7 @@ def test_readme_colcon_build_then_the_installed_node_answers(
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(node)
     detect = node.create_client(DetectAffordance, "/affordance_node/detect_affordance")
-    try:
+    with stops_cleanly(proc, executor, node):
         up = spin_until(
             executor, lambda: proc.poll() is None and detect.service_is_ready(), timeout_s=120.0
         )
@@ -114,10 +114,3 @@ def test_readme_colcon_build_then_the_installed_node_answers(
         reply = detect.call_async(DetectAffordance.Request(query="grasp the mug by its handle"))
         assert spin_until(executor, reply.done, timeout_s=60.0)
         assert not reply.result().success and reply.result().message  # no camera cloud yet
-    finally:
-        os.killpg(proc.pid, signal.SIGINT)
-        out, _ = proc.communicate(timeout=30)
-        executor.shutdown()
-        node.destroy_node()
-    assert proc.returncode == 0, out[-3000:]
-    assert "Traceback" not in out, out[-3000:]

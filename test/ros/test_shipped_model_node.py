@@ -22,12 +22,12 @@ clouds, not keep the first pass's newest (their stamps now lie ahead of the cloc
 from __future__ import annotations
 
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import rclpy
+from node_rig import wait_until
 from rclpy.context import Context
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.parameter import Parameter
@@ -45,15 +45,6 @@ pytestmark = pytest.mark.slow
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "sim_mug"
 CLOUDS = [f"/camera_{i}/points" for i in range(3)]
-
-
-def _wait(predicate, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.02)
-    return predicate()
 
 
 class Truth:
@@ -135,7 +126,7 @@ class Served:
     def detect(self, query: str) -> DetectAffordance.Response:
         assert self.client.wait_for_service(timeout_sec=60.0)
         future = self.client.call_async(DetectAffordance.Request(query=query))
-        assert _wait(future.done, 180.0), "no reply from detect_affordance"
+        assert wait_until(future.done, 180.0), "no reply from detect_affordance"
         return future.result()
 
     def close(self) -> None:
@@ -164,9 +155,9 @@ def last_frames(served):
     """Play the bag once; the clock stops at its end, so its last frames stay fresh."""
     player = served.play(loop=False)
     try:
-        assert _wait(player.finished.is_set, 60.0), "the bag did not finish playing"
+        assert wait_until(player.finished.is_set, 60.0), "the bag did not finish playing"
         assert player.published == 12  # four clouds from each camera
-        assert _wait(lambda: len(served.node.sync.latest(served.now_ns()).items) == 3, 10.0)
+        assert wait_until(lambda: len(served.node.sync.latest(served.now_ns()).items) == 3, 10.0)
     finally:
         served.stop(player)
     return served
@@ -243,7 +234,7 @@ def test_a_looped_bag_is_served_from_its_new_pass(served) -> None:
             seen.update(now=now, stamps=dict(latest.stamps_ns))
             return True
 
-        assert _wait(early_in_a_new_pass_with_every_camera, 60.0), (
+        assert wait_until(early_in_a_new_pass_with_every_camera, 60.0), (
             "never saw all three cameras early in a new pass of the loop"
         )
         assert all(s <= seen["now"] for s in seen["stamps"].values()), seen

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import runpy
-import signal
 import subprocess
 import sys
 from importlib import metadata
@@ -105,6 +104,7 @@ def test_the_writer_quotes_values_and_refuses_bad_input(capsys, tmp_path) -> Non
 @pytest.mark.slow
 def test_affordance_node_starts_by_name_in_a_clean_shell(ros_context, spin_until) -> None:
     import rclpy
+    from node_rig import stops_cleanly
     from rcl_interfaces.srv import GetParameters
 
     from voxafford_interfaces.srv import DetectAffordance
@@ -120,7 +120,7 @@ def test_affordance_node_starts_by_name_in_a_clean_shell(ros_context, spin_until
     executor.add_node(node)
     params = node.create_client(GetParameters, "/affordance_node/get_parameters")
     detect = node.create_client(DetectAffordance, "/affordance_node/detect_affordance")
-    try:
+    with stops_cleanly(proc, executor, node):
         up = spin_until(
             executor, lambda: proc.poll() is None and detect.service_is_ready(), timeout_s=120.0
         )
@@ -131,10 +131,3 @@ def test_affordance_node_starts_by_name_in_a_clean_shell(ros_context, spin_until
         assert spin_until(executor, lambda: got.done() and reply.done(), timeout_s=60.0)
         assert got.result().values[0].string_value == "tiny"
         assert not reply.result().success and reply.result().message  # no camera cloud yet
-    finally:
-        os.killpg(proc.pid, signal.SIGINT)
-        out, _ = proc.communicate(timeout=30)
-        executor.shutdown()
-        node.destroy_node()
-    assert proc.returncode == 0, out[-3000:]
-    assert "Traceback" not in out, out[-3000:]

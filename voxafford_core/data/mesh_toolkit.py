@@ -31,6 +31,8 @@ __all__ = [
     "MeshBuilder",
     "PartMesh",
     "axis_rotation",
+    "face_areas",
+    "face_normals",
     "fillet_arc",
     "lathe_points",
     "ring_points",
@@ -39,6 +41,21 @@ __all__ = [
     "vessel_outer",
     "wedge_sections",
 ]
+
+
+def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """``(F,)`` areas of the triangles ``faces (F, 3)`` into ``vertices (V, 3)``."""
+    v = vertices[faces]
+    return 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
+
+
+def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """``(F, 3)`` unit normals of the triangles ``faces (F, 3)`` into ``vertices (V, 3)``,
+    from their winding (zero for degenerate triangles)."""
+    v = vertices[faces]
+    n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
 
 
 @dataclass
@@ -65,15 +82,11 @@ class PartMesh:
 
     def face_areas(self) -> np.ndarray:
         """``(F,)`` triangle areas in m²."""
-        v = self.vertices[self.faces]
-        return 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
+        return face_areas(self.vertices, self.faces)
 
     def face_normals(self) -> np.ndarray:
         """``(F, 3)`` unit outward normals (zero for degenerate triangles)."""
-        v = self.vertices[self.faces]
-        n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
-        norm = np.linalg.norm(n, axis=1, keepdims=True)
-        return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
+        return face_normals(self.vertices, self.faces)
 
     def part_id(self, name: str) -> int:
         """The index of part ``name`` in ``part_names``."""

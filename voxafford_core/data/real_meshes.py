@@ -76,6 +76,8 @@ from voxafford_core.data.affordances import (
     soft_region_scores,
 )
 from voxafford_core.data.generate import normalize, render_partial
+from voxafford_core.data.mesh_toolkit import face_areas, face_normals
+from voxafford_core.visualize import save_figure, square_3d_axes
 
 __all__ = [
     "HELDOUT_MARKER",
@@ -141,15 +143,11 @@ class RealMesh:
 
     def face_areas(self) -> np.ndarray:
         """``(F,)`` triangle areas."""
-        v = self.vertices[self.faces]
-        return 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
+        return face_areas(self.vertices, self.faces)
 
     def face_normals(self) -> np.ndarray:
         """``(F, 3)`` unit normals from the winding (zero for degenerate triangles)."""
-        v = self.vertices[self.faces]
-        n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
-        norm = np.linalg.norm(n, axis=1, keepdims=True)
-        return np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
+        return face_normals(self.vertices, self.faces)
 
     def sample(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``n`` points uniformly by area: ``(points (n, 3), normals (n, 3), part_ids (n,))``."""
@@ -745,20 +743,11 @@ def render_labels(mesh: LabelledMesh, path: str | Path) -> Path:
             pos = mesh.scores[aff] >= 0.5
             ax.scatter(*pts[~pos].T, c="#9ab0d0", s=1.5, linewidths=0)
             ax.scatter(*pts[pos].T, c="#d0302a", s=2.5, linewidths=0)
-            ax.view_init(elev=elev, azim=azim)
-            ax.set_box_aspect((1, 1, 1))
-            for setter in (ax.set_xlim, ax.set_ylim, ax.set_zlim):
-                setter(-lim, lim)
-            ax.set_axis_off()
+            square_3d_axes(ax, lim, elev, azim)
             if row == 0:
                 ax.set_title(f"{aff} ({100 * pos.mean():.0f} %)", fontsize=8)
     fig.suptitle(f"{mesh.definition.name} ({mesh.definition.category})", fontsize=9)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 DATA_FILES = (
@@ -939,16 +928,7 @@ def render_handle_predictions(mesh: LabelledMesh, record: dict, path: str | Path
         for c, (values, label) in enumerate(panels):
             ax = fig.add_subplot(rows, 3, 3 * r + c + 1, projection="3d")
             ax.scatter(*pts.T, c=values, cmap="coolwarm", vmin=0.0, vmax=1.0, s=2, linewidths=0)
-            ax.view_init(elev=elev, azim=azim)
-            ax.set_box_aspect((1, 1, 1))
-            for setter in (ax.set_xlim, ax.set_ylim, ax.set_zlim):
-                setter(-lim, lim)
-            ax.set_axis_off()
+            square_3d_axes(ax, lim, elev, azim)
             ax.set_title(f"'{phrase}'\n{label}" if c == 0 else label, fontsize=8)
     fig.suptitle(f"{mesh.definition.name} ({mesh.definition.category})", fontsize=9)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
