@@ -247,10 +247,25 @@ class SimWorld:
         self.object = None
 
     def _spawn(
-        self, what: str | MeshObjectSpec, xy_yaw: tuple[float, float, float], rng
+        self,
+        what: str | MeshObjectSpec,
+        xy_yaw: tuple[float, float, float] | None,
+        rng,
+        ranges: tuple = (None, None),
     ) -> ObjectBody:
+        """Build ``what`` and place it at ``xy_yaw`` (None: a random pose in ``ranges``).
+
+        The mesh is drawn from ``rng`` before the pose, so a seed gives the same object at the
+        same place whether or not other objects follow it."""
         cfg = self.config
-        x, y, yaw = xy_yaw
+        if isinstance(what, MeshObjectSpec):
+            loaded = load_mesh_object(what, rng)
+        else:
+            if what not in CATEGORIES:
+                raise ValueError(f"unknown object {what!r}; choose one of {list(CATEGORIES)}")
+            mesh = make_object_mesh(what, rng)
+        kind = what if isinstance(what, str) else ""
+        x, y, yaw = xy_yaw if xy_yaw is not None else self.sample_pose(kind, rng, *ranges)
         world = self.t_world_base @ np.array([x, y, 0.0, 1.0])
         world[2] = TABLE_TOP_Z + 0.002
         friction = dict(
@@ -259,7 +274,6 @@ class SimWorld:
             rolling_friction=cfg.object_rolling_friction,
         )
         if isinstance(what, MeshObjectSpec):
-            loaded = load_mesh_object(what, rng)
             if loaded.lateral_friction:
                 friction["lateral_friction"] = loaded.lateral_friction
             body = spawn_object(
@@ -276,9 +290,6 @@ class SimWorld:
             body.name = loaded.name
             body.source = loaded.source
             return body
-        if what not in CATEGORIES:
-            raise ValueError(f"unknown object {what!r}; choose one of {list(CATEGORIES)}")
-        mesh = make_object_mesh(what, rng)
         return spawn_object(self.client, mesh, world[:3], yaw, self._cache, rng=rng, **friction)
 
     def _overlaps(self, body: ObjectBody, others: Sequence[ObjectBody], gap: float) -> bool:
@@ -320,13 +331,10 @@ class SimWorld:
             return what if isinstance(what, str) else ""
 
         try:
-            target_pose = (
-                pose if pose is not None else self.sample_pose(kind(category), rng, *ranges)
-            )
-            self.object = self._spawn(category, target_pose, rng)
+            self.object = self._spawn(category, pose, rng, ranges)
             self.objects = [self.object]
             for k, extra in enumerate(clutter):
-                body = self._spawn(extra, self.sample_pose(kind(extra), rng, *ranges), rng)
+                body = self._spawn(extra, None, rng, ranges)
                 self.objects.append(body)
                 for _ in range(100):
                     if not self._overlaps(body, self.objects[:-1], cfg.clutter_gap):

@@ -124,3 +124,21 @@ def test_judging_rejects_malformed_contacts():
                     lifted=True)  # fmt: skip
     with pytest.raises(ValueError, match="surface_points must be"):
         judge_grasp([on_handle(), on_handle()], None, SURFACE[:10], REGION, lifted=True)
+
+
+def test_a_seed_draws_the_target_mesh_first(world):
+    """A seed's first draws make the target's mesh, then its pose: the order the demo's and the
+    benchmarks' seeds were written for, so adding options to a scene does not move them."""
+    from sim.objects import make_object_mesh
+
+    world.reset_scene("mug", seed=11)
+    expected = make_object_mesh("mug", np.random.default_rng(11))
+    np.testing.assert_array_equal(world.object.mesh.vertices, expected.vertices)
+    pos, _ = p.getBasePositionAndOrientation(world.object.body_id, physicsClientId=world.client)
+    world.reset_scene("mug", seed=11, clutter=["fruit"])
+    np.testing.assert_array_equal(world.object.mesh.vertices, expected.vertices)
+    again, _ = p.getBasePositionAndOrientation(world.object.body_id, physicsClientId=world.client)
+    world.reset_scene("mug", seed=11)
+    back, _ = p.getBasePositionAndOrientation(world.object.body_id, physicsClientId=world.client)
+    np.testing.assert_allclose(back, pos, atol=1e-6)
+    assert not np.allclose(again, pos, atol=1e-6)  # clutter scenes draw from a narrower box
