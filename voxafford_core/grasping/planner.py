@@ -179,13 +179,7 @@ class GraspPlanner:
         current_q = np.asarray(current_q, dtype=float).reshape(-1)
         if current_q.shape != (7,):
             raise ValueError(f"current_q must have 7 joint positions, got {current_q.shape[0]}")
-        points = np.asarray(points, dtype=float)
-        mask = np.asarray(mask, dtype=bool).reshape(-1)
-        if points.ndim != 2 or points.shape[1] != 3 or points.shape[0] != mask.shape[0]:
-            raise ValueError(
-                "points must be (N, 3) with a mask of N entries; "
-                f"got {points.shape} and {mask.shape}"
-            )
+        points, mask = _points_and_mask(points, mask)
         if int(mask.sum()) == 0:
             return GraspPlan(
                 False, "no grasp found: the affordance mask is empty", stage="candidates"
@@ -285,13 +279,7 @@ class GraspPlanner:
         current_q = np.asarray(current_q, dtype=float).reshape(-1)
         if current_q.shape != (7,) or not np.isfinite(current_q).all():
             raise ValueError(f"current_q must be 7 finite joint positions, got {current_q.shape}")
-        points = np.asarray(points, dtype=float)
-        mask = np.asarray(mask, dtype=bool).reshape(-1)
-        if points.ndim != 2 or points.shape[1] != 3 or points.shape[0] != mask.shape[0]:
-            raise ValueError(
-                "points must be (N, 3) with a mask of N entries; "
-                f"got {points.shape} and {mask.shape}"
-            )
+        points, mask = _points_and_mask(points, mask)
         if scores is not None:
             scores = np.nan_to_num(np.asarray(scores, dtype=float).reshape(-1), nan=0.0)
             if scores.shape != mask.shape:
@@ -491,3 +479,14 @@ class GraspPlanner:
             if np.linalg.norm(p - (a + u * ab)) > self.config.max_path_deviation:
                 return False
         return True
+
+
+def _points_and_mask(points: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``points (N, 3)`` as float and ``mask (N,)`` as bool, or a ValueError naming the shapes."""
+    points = np.asarray(points, dtype=float)
+    mask = np.asarray(mask, dtype=bool).reshape(-1)
+    if points.ndim != 2 or points.shape[1] != 3 or points.shape[0] != mask.shape[0]:
+        raise ValueError(
+            f"points must be (N, 3) with a mask of N entries; got {points.shape} and {mask.shape}"
+        )
+    return points, mask
