@@ -7,9 +7,11 @@ the node stays a thin adapter and the logic is testable without ROS:
    (clusters) with a default target (``target_selection``);
 2. when the request names an object (``object_name``, or an object word in the query), the
    target is the cluster whose size is that of the named category
-   (:mod:`voxafford_core.perception.categories`), the closest one when several are; a name
-   no cluster matches fails with the sizes and categories of what was found, and a word
-   that names no category the model knows fails with the known ones;
+   (:mod:`voxafford_core.perception.categories`), the closest one when several are; pieces
+   of one object that perception found apart are measured together (:func:`choose_object`);
+   a name no cluster matches fails with the sizes and categories of what was found, unless
+   the table holds one object only, and a word that names no category the model knows fails
+   with the known ones;
 3. the predictor encodes that one object (``set_scene``, once per request) and answers the
    query;
 4. scores are thresholded into a mask.
@@ -23,6 +25,7 @@ Bad requests and bad input never raise: :meth:`AffordanceDetector.detect` return
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -73,18 +76,30 @@ def named_object(query: str, object_name: str = "") -> str:
     return found[1] if found is not None else ""
 
 
+#: Clusters closer than this (metres, nearest points) may be pieces of one object: a handle
+#: the cameras see apart from its body, a rim cut by an occlusion. When no single cluster has
+#: the named category's size, such neighbours are measured together.
+FRAGMENT_GAP_M: float = 0.03
+
+
 @dataclass(frozen=True)
 class ObjectChoice:
     """Which cluster a request's named category chose, and what every cluster looked like.
 
     ``index`` is the chosen cluster (-1: none matched); ``sizes`` and ``categories`` (the
     categories each cluster's size is consistent with, closest first) are per cluster.
+    ``members``: the clusters that were joined into the chosen object when no single one had
+    the category's size (empty: ``index`` alone); their joint size is ``size``. ``note`` says
+    why a cluster was taken that does not have the category's size (empty when it has).
     """
 
     category: str
     index: int
     sizes: list[ObjectSize]
     categories: list[list[str]]
+    members: tuple[int, ...] = ()
+    size: ObjectSize | None = None
+    note: str = ""
 
     def found(self) -> str:
         """What was found, for a message: ``"cluster 0 (12.0 x 9.6 cm footprint, 10.5 cm
@@ -96,30 +111,87 @@ class ObjectChoice:
         return "; ".join(parts)
 
 
+def _neighbour_groups(clusters: list[np.ndarray], gap: float) -> list[list[int]]:
+    """Clusters joined where their nearest points are within ``gap`` (transitively), each
+    group in cluster order; groups of one are left out."""
+    n = len(clusters)
+    parent = list(range(n))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    boxes = [(c.min(axis=0) - gap, c.max(axis=0) + gap) for c in clusters]
+    for i in range(n):
+        for j in range(i + 1, n):
+            if np.any(boxes[i][1] < boxes[j][0]) or np.any(boxes[j][1] < boxes[i][0]):
+                continue
+            a, b = clusters[i].astype(np.float64), clusters[j].astype(np.float64)
+            near = min(
+                float(np.min(np.sum((a[k : k + 256, None] - b[None]) ** 2, axis=-1)))
+                for k in range(0, len(a), 256)
+            )
+            if near <= gap * gap:
+                parent[root(j)] = root(i)
+    groups: dict[int, list[int]] = {}
+    for i in range(n):
+        groups.setdefault(root(i), []).append(i)
+    return [g for g in groups.values() if len(g) > 1]
+
+
 def choose_object(
     clusters: list[np.ndarray],
     category: str,
     plane: np.ndarray | None,
     voxel_size: float,
     default: int,
+    fragment_gap: float = FRAGMENT_GAP_M,
 ) -> ObjectChoice:
     """The cluster whose size fits ``category`` (see :mod:`voxafford_core.perception.categories`).
 
     Of the clusters consistent with the category, the one closest to its size range wins;
     among equally close ones (e.g. all inside the range), ``default`` (the perception's own
-    choice) if it is one of them, else the first (the largest). Cost: one footprint per
-    cluster, no model.
+    choice) if it is one of them, else the first (the largest). When none is, neighbouring
+    clusters (within ``fragment_gap``) are measured together, as pieces of one object, and
+    the closest consistent group wins (``members``). When nothing fits and the table holds one
+    object only (one cluster, or one group of neighbours), that object is taken, with a
+    ``note``: the request cannot mean another, and real objects can be larger or smaller than
+    the shapes the model was trained on. Cost: one footprint per cluster or group, no model.
     """
     sizes = [measure(c, plane, voxel_size) for c in clusters]
     categories = [consistent_categories(s) for s in sizes]
     fits = [i for i, cats in enumerate(categories) if category in cats]
-    if not fits:
-        return ObjectChoice(category, -1, sizes, categories)
-    closeness = {i: round(size_mismatch(sizes[i], category, allowances=False), 3) for i in fits}
-    best = min(closeness.values())
-    tied = [i for i in fits if closeness[i] == best]
-    index = default if default in tied else tied[0]
-    return ObjectChoice(category, index, sizes, categories)
+    if fits:
+        closeness = {i: round(size_mismatch(sizes[i], category, allowances=False), 3) for i in fits}
+        best = min(closeness.values())
+        tied = [i for i in fits if closeness[i] == best]
+        index = default if default in tied else tied[0]
+        return ObjectChoice(category, index, sizes, categories, size=sizes[index])
+    groups = _neighbour_groups(clusters, fragment_gap) if len(clusters) > 1 else []
+    joined = []
+    for group in groups:
+        size = measure(np.concatenate([clusters[i] for i in group]), plane, voxel_size)
+        if size_mismatch(size, category) == 0.0:
+            joined.append((round(size_mismatch(size, category, allowances=False), 3), group, size))
+    if joined:
+        _, group, size = min(joined, key=lambda t: t[0])
+        return ObjectChoice(category, group[0], sizes, categories, tuple(group), size)
+    if len(clusters) == 1:
+        note = (
+            f"the only object on the table ({sizes[0].describe()}) is outside a {category}'s "
+            "size range; answered for it"
+        )
+        return ObjectChoice(category, 0, sizes, categories, size=sizes[0], note=note)
+    if len(groups) == 1 and len(groups[0]) == len(clusters):
+        size = measure(np.concatenate(clusters), plane, voxel_size)
+        note = (
+            f"the only object on the table ({size.describe()}, in {len(clusters)} pieces) is "
+            f"outside a {category}'s size range; answered for it"
+        )
+        return ObjectChoice(category, 0, sizes, categories, tuple(groups[0]), size, note)
+    return ObjectChoice(category, -1, sizes, categories)
 
 
 @dataclass
@@ -360,7 +432,13 @@ class AffordanceDetector:
                     f"(perception.target_selection = {self.config.perception.target_selection!r})",
                     choice=choice,
                 )
-            result = result.with_target(choice.index)
+            result = (
+                result.with_merged(choice.members)
+                if choice.members
+                else result.with_target(choice.index)
+            )
+            if choice.note:
+                result = dataclasses.replace(result, warnings=[*result.warnings, choice.note])
         points = result.object_points
         try:
             self.predictor.set_scene(points)
@@ -371,8 +449,8 @@ class AffordanceDetector:
             return failure(f"the model rejected the input: {exc}", choice=choice)
         mask = scores >= threshold
         what = ""
-        if choice is not None:
-            what = f" ({category}: {choice.sizes[choice.index].describe()})"
+        if choice is not None and choice.size is not None:
+            what = f" ({category}: {choice.size.describe()})"
         cameras = len(result.frames)
         message = (
             f"{int(mask.sum())} of {len(points)} object points{what} afford '{query}' at "

@@ -3,6 +3,8 @@ object a request names is chosen by its size, once encoded; stage timings add up
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -117,3 +119,65 @@ def test_named_object() -> None:
     assert named_object("grasp it", " ") == ""
     with pytest.raises(ValueError, match="teapot"):
         named_object("grasp it", "teapot")
+
+
+def _box(lo: tuple[float, float, float], hi: tuple[float, float, float], step: float = 0.005):
+    axes = [np.arange(a, b + 1e-9, step) for a, b in zip(lo, hi)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    return grid.astype(np.float32)
+
+
+# A mug seen in two pieces: a 7 x 7 cm body (a cup's size alone) and its handle 1 cm beside it;
+# together 10.5 x 7 cm, 9.5 cm tall: a mug. A ball 30 cm away.
+BODY = _box((0.0, 0.0, 0.0), (0.07, 0.07, 0.095))
+HANDLE = _box((0.08, 0.025, 0.02), (0.105, 0.045, 0.075))
+FAR_BALL = _box((0.40, 0.0, 0.0), (0.47, 0.07, 0.07))
+
+
+def test_pieces_of_the_named_object_are_measured_together() -> None:
+    from voxafford_core.detector import choose_object
+
+    clusters = [BODY, FAR_BALL, HANDLE]
+    choice = choose_object(clusters, "mug", None, 0.0, default=0)
+    assert choice.index == 0 and choice.members == (0, 2) and not choice.note
+    assert choice.size is not None and 0.10 < choice.size.major < 0.11
+    assert "mug" not in choice.categories[0]  # the body alone is no mug ...
+    assert "cup" in choice.categories[0]  # ... but a cup, which it still is alone
+    cup = choose_object(clusters, "cup", None, 0.0, default=0)
+    assert cup.index == 0 and cup.members == ()
+    # Pieces farther apart than the gap are different objects.
+    apart = [BODY, FAR_BALL, HANDLE + np.float32([0.05, 0.0, 0.0])]
+    assert choose_object(apart, "mug", None, 0.0, default=0).index == -1
+
+
+def test_the_only_object_on_the_table_is_taken_whatever_its_size() -> None:
+    from voxafford_core.detector import choose_object
+
+    big_mug = _box((0.0, 0.0, 0.0), (0.16, 0.12, 0.14))  # larger than any generated mug
+    one = choose_object([big_mug], "mug", None, 0.0, default=0)
+    assert one.index == 0 and "outside a mug's size range" in one.note
+    pieces = choose_object([BODY, HANDLE], "bottle", None, 0.0, default=0)
+    assert pieces.index == 0 and pieces.members == (0, 1) and "in 2 pieces" in pieces.note
+    # With two objects on the table, a name neither fits is refused.
+    assert choose_object([big_mug, FAR_BALL], "mug", None, 0.0, default=0).index == -1
+
+
+def test_joined_clusters_become_one_target_with_its_raw_points() -> None:
+    from voxafford_core.perception.pipeline import PerceptionResult
+
+    clusters = [BODY, FAR_BALL, HANDLE]
+    fused = np.concatenate(clusters)
+    bounds = np.cumsum([0] + [len(c) for c in clusters])
+    rows = [np.arange(a, b) for a, b in itertools.pairwise(bounds)]
+    result = PerceptionResult(
+        True, "", fused=fused, object_points=BODY, clusters=clusters, object_index=0,
+        cluster_indices=rows, _raw=fused.T.copy(), _inverse=np.arange(len(fused)),
+    )  # fmt: skip
+    joined = result.with_merged((2, 0))
+    assert len(joined.clusters) == 2 and joined.object_index == 0
+    assert len(joined.object_points) == len(BODY) + len(HANDLE)
+    np.testing.assert_array_equal(joined.clusters[1], FAR_BALL)
+    assert len(joined.raw_object_points()) == len(BODY) + len(HANDLE)
+    assert "clusters [0, 2] joined" in joined.message
+    with pytest.raises(ValueError, match="not all among the 3 clusters"):
+        result.with_merged((0, 5))

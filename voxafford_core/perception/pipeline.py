@@ -100,6 +100,35 @@ class PerceptionResult:
             f"points, centroid {centroid}",
         )
 
+    def with_merged(self, members: tuple[int, ...] | list[int]) -> PerceptionResult:
+        """This result with clusters ``members`` joined into one, the target: the joined
+        cluster takes the place of the first member, the others are removed.
+
+        Raises:
+            ValueError: the result has no clusters, or a member is not one of them.
+        """
+        members = sorted(set(int(m) for m in members))
+        if not self.success or not members or not all(0 <= m < len(self.clusters) for m in members):
+            raise ValueError(
+                f"clusters {members} are not all among the {len(self.clusters)} clusters found"
+            )
+        if len(members) == 1:
+            return self.with_target(members[0])
+        first, rest = members[0], set(members[1:])
+        clusters, rows = [], []
+        for i, (c, r) in enumerate(zip(self.clusters, self.cluster_indices)):
+            if i == first:
+                clusters.append(np.concatenate([self.clusters[m] for m in members]))
+                rows.append(np.concatenate([self.cluster_indices[m] for m in members]))
+            elif i not in rest:
+                clusters.append(c)
+                rows.append(r)
+        index = first
+        joined = dataclasses.replace(self, clusters=clusters, cluster_indices=rows)
+        result = joined.with_target(index)
+        result.message += f" (clusters {members} joined)"
+        return result
+
     @property
     def object_voxels(self) -> np.ndarray:
         """Rows ``(K,)`` of ``fused`` that are the target (empty on failure)."""
