@@ -13,7 +13,9 @@ Pinocchio IK, Ruckig trajectories within Franka's limits), executes it through :
 ``ground_truth_topic`` is set). Feedback gives the stage and the timings so far. A cancel holds
 the arm where it is and leaves the gripper as it is (open before the grasp, closed on a held
 object); the result says where it stopped. ``~/pick`` (voxafford_interfaces/srv/Pick) is the
-same pick as a service call, without feedback or cancel.
+same pick as a service call, without feedback or cancel. The pick itself is
+:class:`voxafford_core.grasping.task.PickTask`; this node gives it the detection service, the
+arm's topics and the ground truth.
 
 ``~/plan_grasps`` (voxafford_interfaces/srv/PlanGrasps) returns the N best grasps on a query's
 mask or on a given affordance cloud, each checked with IK and the joint limits, and executes
@@ -33,7 +35,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -49,13 +51,14 @@ from msg_adapters.geometry import matrix_to_pose
 from msg_adapters.point_cloud2 import cloud_to_xyz, field_names, read_field
 from voxafford_core.config import check_positive, check_range, param
 from voxafford_core.grasping.ik import PANDA_READY_Q
-from voxafford_core.grasping.pick import PickConfig, execute_pick
+from voxafford_core.grasping.pick import PickConfig
 from voxafford_core.grasping.planner import (
     GraspPlan,
     GraspPlanner,
     GraspPlannerConfig,
     GraspRanking,
 )
+from voxafford_core.grasping.task import DetectedMask, PickReport, PickTask
 from voxafford_interfaces.action import Pick as PickAction
 from voxafford_interfaces.msg import RankedGrasp, StageTiming
 from voxafford_interfaces.srv import DetectAffordance, Pick, PlanGrasps
@@ -63,13 +66,6 @@ from voxafford_ros.parameters import declare_config
 from voxafford_ros.ros_arm import RosArm, RosArmConfig
 from voxafford_ros.runner import run_node
 
-# The stages of a pick, in order, and the name of each one's timing.
-STAGES: dict[str, str] = {
-    "detecting": "detect",
-    "planning": "plan",
-    "executing": "execute",
-    "verifying": "verify",
-}
 # Names connected once at start-up: changing them needs a restart, so ROS refuses a change.
 READ_ONLY_PARAMETERS: tuple[str, ...] = (
     "detect_service",
@@ -122,57 +118,41 @@ class GraspNodeConfig:
         check_positive("GraspNodeConfig", "max_point_distance", self.max_point_distance)
 
 
-@dataclass
-class PickReport:
-    """One pick's outcome, for the action's result and the service's response.
+class _GroundTruthCheck:
+    """The lift checked against the simulator's ground truth (JSON with ``held`` and
+    ``lifted``): a :class:`~voxafford_core.grasping.task.LiftVerifier` fed by the topic."""
 
-    ``stage`` is the stage it ended in (``done`` on success), ``step`` the motion within
-    ``executing``; ``grasp_pose (4, 4)`` the planned TCP pose in the base frame or None;
-    ``timings`` in ms per stage (``detect``, ``plan``, ``execute``, ``verify``, ``total``).
-    """
+    def __init__(self, wait_s: float = 1.0) -> None:
+        self.wait_s = wait_s
+        self._truth: dict | None = None
+        self._count = 0
+        self._new = threading.Condition()
 
-    success: bool = False
-    message: str = ""
-    canceled: bool = False
-    stage: str = ""
-    step: str = ""
-    grasp_pose: np.ndarray | None = None
-    width: float = 0.0
-    timings: dict[str, float] = field(default_factory=dict)
+    def update(self, truth: dict) -> None:
+        with self._new:
+            self._truth, self._count = truth, self._count + 1
+            self._new.notify_all()
 
+    @property
+    def latest(self) -> dict | None:
+        """The newest ground truth received, or None."""
+        return self._truth
 
-class _StageClock:
-    """Times the stages of one pick and reports each change through ``feedback``."""
+    def before(self) -> bool | None:
+        return None if self._truth is None else bool(self._truth.get("lifted"))
 
-    def __init__(
-        self, report: PickReport, feedback: Callable[[str, str, dict[str, float]], None] | None
-    ) -> None:
-        self.report = report
-        self.feedback = feedback
-        self.current = ""  # the stage being timed (report.stage becomes "done" at the end)
-        self.start = self._since = time.perf_counter()
-
-    def enter(self, stage: str, message: str = "") -> None:
-        self._close()
-        self.report.stage = self.current = stage
-        self._since = time.perf_counter()
-        self.note(message)
-
-    def note(self, message: str) -> None:
-        if self.feedback is None or not self.current:
-            return
-        timings = dict(self.report.timings)
-        timings[STAGES[self.current]] = (time.perf_counter() - self._since) * 1e3
-        self.feedback(self.current, message, timings)
-
-    def _close(self) -> None:
-        if self.current:
-            self.report.timings[STAGES[self.current]] = (time.perf_counter() - self._since) * 1e3
-
-    def finish(self) -> None:
-        self._close()
-        self.current = ""
-        self.report.timings["total"] = (time.perf_counter() - self.start) * 1e3
+    def after(self, lifted_before: bool | None) -> str | None:
+        # The newest ground truth: one published after the lift ended (or the last one).
+        with self._new:
+            seen = self._count
+            self._new.wait_for(lambda: self._count > seen, timeout=self.wait_s)
+            truth = self._truth or {}
+        if not (truth.get("held") and truth.get("lifted")) or lifted_before:
+            return (
+                f"the gripper holds something but the simulator says held={truth.get('held')}, "
+                f"lifted={truth.get('lifted')}"
+            )
+        return None
 
 
 def _check_finite(config: Any, prefix: str = "") -> None:
@@ -219,11 +199,26 @@ class GraspNode(Node):
         self._detect = self.create_client(
             DetectAffordance, cfg.detect_service, callback_group=state
         )
-        self._truth: dict | None = None
+        self._truth = _GroundTruthCheck()
         if cfg.ground_truth_topic:
+            # Its own group: the lift check waits for a message while a pick holds the state's.
             self.create_subscription(
-                String, cfg.ground_truth_topic, self._on_truth, 10, callback_group=state
+                String,
+                cfg.ground_truth_topic,
+                self._on_truth,
+                10,
+                callback_group=MutuallyExclusiveCallbackGroup(),
             )
+        self.task = PickTask(
+            arm=self.arm,
+            detect=self._detect_mask,
+            plan=self.plan_from_cloud,
+            config=cfg.pick,
+            replan_lift=self._plan_lift,
+            verifier=self._truth if cfg.ground_truth_topic else None,
+            detector_name=cfg.detect_service,
+        )
+        self.task.on_plan = lambda plan: self._marker_pub.publish(self._markers(plan))
         self._busy = threading.Lock()  # one pick at a time
         self._active_goal: bytes | None = None
         self._cancel = threading.Event()
@@ -273,7 +268,7 @@ class GraspNode(Node):
         if not isinstance(truth, dict):
             self._warn(f"ignoring ground truth that is not a JSON object: {msg.data[:80]!r}")
             return
-        self._truth = truth
+        self._truth.update(truth)
 
     def _reconfigure(self, config: GraspNodeConfig) -> None:
         """Apply a validated parameter change fully, or raise to refuse it (the old state stays):
@@ -288,6 +283,7 @@ class GraspNode(Node):
         self.config = config
         self.planner = planner
         self.arm.config = config.arm
+        self.task.config = config.pick
 
     def affordance_arrays(
         self, cloud: PointCloud2
@@ -345,8 +341,9 @@ class GraspNode(Node):
 
     def _detect_mask(
         self, query: str, object_name: str, cancelled: Callable[[], bool] = lambda: False
-    ) -> DetectAffordance.Response | None:
-        """affordance_node's answer, or None when canceled while waiting for it."""
+    ) -> DetectedMask | None:
+        """affordance_node's answer (its affordance cloud as ``cloud``), or None when canceled
+        while waiting for it."""
         cfg = self.config
         if not self._detect.wait_for_service(timeout_sec=5.0):
             raise RuntimeError(
@@ -367,7 +364,8 @@ class GraspNode(Node):
                 raise RuntimeError(
                     f"no answer from {cfg.detect_service} in {cfg.detect_timeout_s:.0f} s"
                 )
-        return future.result()
+        reply = future.result()
+        return DetectedMask(reply.success, reply.message, int(reply.num_masked), reply.cloud)
 
     def _current_q(self, timeout_s: float = 5.0) -> np.ndarray | None:
         if not self.arm.wait_for_state(timeout_s):
@@ -421,109 +419,13 @@ class GraspNode(Node):
         cancelled: Callable[[], bool],
         feedback: Callable[[str, str, dict[str, float]], None] | None,
     ) -> PickReport:
-        report = PickReport()
-        clock = _StageClock(report, feedback)
-        self.arm.resume()
-        try:
-            self._pick(query, object_name, report, clock, cancelled)
-        except Exception as exc:  # every request gets an answer; the arm is left holding
-            self.get_logger().error(f"pick failed while {report.stage}: {exc!r}")
-            self.arm.stop()
-            report.success, report.message = False, f"pick failed while {report.stage}: {exc}"
-        finally:
-            clock.finish()
-            self.arm.resume()
+        report = self.task.run(query, object_name, cancelled=cancelled, feedback=feedback)
         # rclpy binds a logging call site to one severity: one call per severity.
         if report.success:
             self.get_logger().info(f"pick '{query}': {report.message}")
         else:
             self.get_logger().warning(f"pick '{query}': {report.message}")
         return report
-
-    def _canceled(self, report: PickReport, what: str) -> None:
-        report.success, report.canceled = False, True
-        report.message = f"canceled while {report.stage}: {what}"
-
-    def _pick(
-        self,
-        query: str,
-        object_name: str,
-        report: PickReport,
-        clock: _StageClock,
-        cancelled: Callable[[], bool],
-    ) -> None:
-        cfg = self.config
-        clock.enter("detecting", f"asking {cfg.detect_service}")
-        if not query.strip():
-            report.message = (
-                "the query is empty; say what to grasp, e.g. 'grasp the mug by its handle'"
-            )
-            return
-        if cancelled():
-            self._canceled(report, "nothing was sent to the arm")
-            return
-        detection = self._detect_mask(query, object_name, cancelled)
-        if detection is None:
-            self._canceled(report, "nothing was sent to the arm")
-            return
-        if not detection.success:
-            report.message = f"detection failed: {detection.message}"
-            return
-        if detection.num_masked == 0:
-            report.message = f"nothing on the object affords '{query}' ({detection.message})"
-            return
-        clock.enter("planning", f"{detection.num_masked} masked points")
-        try:
-            plan = self.plan_from_cloud(detection.cloud)
-        except ValueError as exc:
-            report.message = f"the detection's affordance cloud is unusable: {exc}"
-            return
-        if plan.grasp_pose is not None:
-            report.grasp_pose, report.width = plan.grasp_pose, float(plan.width)
-            self._marker_pub.publish(self._markers(plan))
-        if cancelled():
-            self._canceled(report, "nothing was sent to the arm")
-            return
-        if not plan.success:
-            report.message = f"no grasp ({plan.stage}): {plan.message}"
-            return
-        lifted_before = None if self._truth is None else bool(self._truth.get("lifted"))
-        clock.enter("executing", "open")
-
-        def step(name: str) -> None:
-            report.step = name
-            if name != "open":  # entering the stage said so
-                clock.note(name)
-
-        outcome = execute_pick(
-            self.arm,
-            plan,
-            cfg.pick,
-            replan_lift=self._plan_lift,
-            cancelled=cancelled,
-            progress=step,
-        )
-        report.step = outcome.stage
-        if outcome.canceled:
-            report.success, report.canceled = False, True
-            report.message = f"canceled while executing: {outcome.message}"
-            return
-        report.message = f"{outcome.stage}: {outcome.message}"
-        if plan.region:
-            report.message += f" (grasp {plan.region})"
-        if not outcome.success:
-            return
-        clock.enter("verifying", "gripper width and ground truth")
-        if cfg.ground_truth_topic:
-            time.sleep(0.3)  # the newest ground truth
-            truth = self._truth or {}
-            if not (truth.get("held") and truth.get("lifted")) or lifted_before:
-                report.message = (
-                    f"the gripper holds something but the simulator says held={truth.get('held')}, "
-                    f"lifted={truth.get('lifted')}"
-                )
-                return
-        report.success, report.stage = True, "done"
 
     def _fill(self, report: PickReport, out: Any) -> Any:
         """Copy ``report`` into a Pick action result or Pick service response."""

@@ -294,9 +294,9 @@ def test_bad_requests_get_reasons(rig) -> None:
 def test_broken_json_joint_states_and_results_are_dropped(rig) -> None:
     rig.truth_pub.publish(String(data='{"held": false, "lifted": false}'))
     deadline = time.monotonic() + 10
-    while rig.node._truth is None and time.monotonic() < deadline:
+    while rig.node._truth.latest is None and time.monotonic() < deadline:
         time.sleep(0.02)
-    good = rig.node._truth
+    good = rig.node._truth.latest
     assert good == {"held": False, "lifted": False}
     for text in ["", "not json", "[1, 2]", "null", '{"held": ', "\x7f" * 1000, "7"]:
         for pub in (rig.truth_pub, rig.result_pub, rig.gripper_result_pub):
@@ -315,7 +315,7 @@ def test_broken_json_joint_states_and_results_are_dropped(rig) -> None:
         rig.joint_pub.publish(state)
     time.sleep(0.5)
     np.testing.assert_array_equal(rig.node.arm.joint_positions(), q_before)
-    assert rig.node._truth == good
+    assert rig.node._truth.latest == good
     rig.publish_joints = True
     rig.alive()
 
@@ -434,13 +434,15 @@ def test_cancel_while_detecting_sends_nothing(rig) -> None:
 def test_a_failed_pick_after_a_good_one_is_reported(rig, monkeypatch) -> None:
     """Picks that alternate between success and failure are each answered: the outcome is
     logged at its own severity without ending the node."""
+    from voxafford_core.grasping.task import PickReport
+
     outcomes = iter([True, False, True])
 
-    def fake_pick(query, object_name, report, clock, cancelled) -> None:
-        report.success = next(outcomes)
-        report.message = "lifted" if report.success else "nothing in the gripper"
+    def fake_run(query, object_name, **_kw) -> PickReport:
+        success = next(outcomes)
+        return PickReport(success, "lifted" if success else "nothing in the gripper")
 
-    monkeypatch.setattr(rig.node, "_pick", fake_pick)
+    monkeypatch.setattr(rig.node.task, "run", fake_run)
     reports = [rig.node.run_pick("grasp the box") for _ in range(3)]
     assert [r.success for r in reports] == [True, False, True]
     assert [r.message for r in reports] == ["lifted", "nothing in the gripper", "lifted"]

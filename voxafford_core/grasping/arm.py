@@ -84,6 +84,14 @@ class ArmInterface(ABC):
     def stop(self) -> None:
         """Hold the current position (the safe state after a fault)."""
 
+    def interrupt(self) -> None:
+        """End the wait for the motion in progress, holding the arm, and refuse motions until
+        :meth:`resume` (a cancel from another thread). Arms whose motions cannot be cut short
+        keep this default, which does nothing."""
+
+    def resume(self) -> None:
+        """Accept motions again after :meth:`interrupt`."""
+
     @abstractmethod
     def open_gripper(self, width: float = 0.08) -> float:
         """Open to ``width`` (m); returns the reached width."""
