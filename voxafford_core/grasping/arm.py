@@ -88,9 +88,11 @@ class ArmInterface(ABC):
         """End the wait for the motion in progress, holding the arm, and refuse motions until
         :meth:`resume` (a cancel from another thread). Arms whose motions cannot be cut short
         keep this default, which does nothing."""
+        return None
 
     def resume(self) -> None:
         """Accept motions again after :meth:`interrupt`."""
+        return None
 
     @abstractmethod
     def open_gripper(self, width: float = 0.08) -> float:
