@@ -10,5 +10,8 @@
 - :mod:`sim.objects`: mug, cup, fruit, ladle and pan meshes and bodies.
 - :mod:`sim.mesh_objects`: a user's OBJ / STL / URDF mesh with its labelled regions, checked
   (missing, empty, non-manifold, too large for the gripper) and convex-decomposed (VHACD, cached).
-- :mod:`sim.pick`: open → approach → close → lift → slip check on any ``ArmInterface``.
+- :mod:`sim.runner`: the world on its own thread, paced to the wall clock (``sim_node``'s core).
+
+The pick itself (open → approach → close → lift → slip check on any ``ArmInterface``) is
+:mod:`voxafford_core.grasping.pick`.
 """

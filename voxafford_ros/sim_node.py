@@ -20,17 +20,15 @@ A user's object at start: ``-p object_mesh:=my_mug.obj -p object_labels:=my_mug.
 then judges every grasp strictly: ``strict`` is true when the target is held and lifted with
 both fingers on the region its pick must take (``fingers_on_region``: each finger's share).
 
-All PyBullet work happens on one simulation thread; ROS callbacks hand it commands.
+All PyBullet work happens on one simulation thread (:class:`sim.runner.SimulationThread`), paced
+to the wall clock (:class:`sim.runner.RealTimePacer`); ROS callbacks hand it commands.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import queue
 import threading
-import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -50,6 +48,7 @@ from sim.arm import PyBulletArm
 from sim.cameras import intrinsics, optical_frame, write_calibration_yaml
 from sim.mesh_objects import DECOMPOSITIONS, MeshObjectSpec
 from sim.objects import CATEGORIES
+from sim.runner import Every, RealTimePacer, SimulationThread
 from sim.world import SimWorld, SimWorldConfig
 from voxafford_core.config import check_choice, check_positive, check_range, param
 from voxafford_core.grasping.trajectory import JointTrajectoryData, TrajectoryLimitError
@@ -159,23 +158,25 @@ class SimNode(Node):
         self._result_pub = self.create_publisher(String, "~/trajectory_result", 10)
         self._gripper_result_pub = self.create_publisher(String, "~/gripper_result", 10)
 
-        self._commands: queue.Queue[tuple[Callable[[], object], queue.Queue]] = queue.Queue()
-        self._next_joint = self._next_camera = self._next_truth = 0.0
-        self.busy = threading.Event()  # a trajectory or gripper motion is running
+        self._joints_due = Every(1.0 / cfg.joint_state_rate_hz)
+        self._cameras_due = Every(1.0 / cfg.camera_rate_hz)
+        self._truth_due = Every(0.1)
+        self._pacer = RealTimePacer(cfg.real_time_factor)
         # Trajectories are numbered as they arrive; the running one stops when a newer exists.
         self._trajectory_seq = 0
         self._running_seq: int | None = None
         self._seq_lock = threading.Lock()
-        self._stop = threading.Event()
-        # PyBullet (and its EGL context) belongs to the thread that creates it: the simulation
-        # thread builds the world and makes every PyBullet call.
-        self._ready = threading.Event()
-        self._start_error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, name="simulation", daemon=True)
-        self._thread.start()
-        self._ready.wait()
-        if self._start_error is not None:
-            raise RuntimeError(f"the simulation did not start: {self._start_error}")
+        # The simulation thread builds the world and makes every PyBullet call.
+        self.sim = SimulationThread(
+            build=self._start_world,
+            step=lambda: self.world.step(),
+            close=lambda: self.world.close(),
+            running=self.context.ok,
+            on_error=lambda exc: self.get_logger().error(f"simulation command failed: {exc!r}"),
+        )
+        self.busy = self.sim.busy  # a trajectory or gripper motion is running
+        self._call = self.sim.call
+        self.sim.start()
 
         commands = MutuallyExclusiveCallbackGroup()
         # Reentrant: a new trajectory is received while the running one executes, and replaces it.
@@ -236,43 +237,7 @@ class SimNode(Node):
         self.calibration_path = cfg.calibration_path()
         self.calibration_path.parent.mkdir(parents=True, exist_ok=True)
         write_calibration_yaml(str(self.calibration_path), self.world.cameras)
-        self._wall0, self._sim0 = time.monotonic(), self.world.sim_time
         self.world.add_step_hook(self._after_step)
-
-    def _run(self) -> None:
-        try:
-            self._start_world()
-        except Exception as exc:
-            self._start_error = exc
-            return
-        finally:
-            self._ready.set()
-        try:
-            while not self._stop.is_set() and self.context.ok():
-                try:
-                    work, reply = self._commands.get_nowait()
-                except queue.Empty:
-                    self.world.step()
-                    continue
-                self.busy.set()
-                try:
-                    reply.put(work())
-                except Exception as exc:  # the simulation thread must survive any command
-                    self.get_logger().error(f"simulation command failed: {exc!r}")
-                    reply.put(exc)
-                finally:
-                    self.busy.clear()
-        finally:
-            self.world.close()
-
-    def _call(self, work: Callable[[], object]) -> object:
-        """Run ``work`` on the simulation thread and return its result (or raise its error)."""
-        reply: queue.Queue = queue.Queue(maxsize=1)
-        self._commands.put((work, reply))
-        result = reply.get()
-        if isinstance(result, Exception):
-            raise result
-        return result
 
     def _after_step(self, sim_time: float) -> None:
         if self._running_seq is not None and self._trajectory_seq > self._running_seq:
@@ -282,26 +247,15 @@ class SimNode(Node):
         except Exception:
             if self.context.ok():
                 raise
-            self._stop.set()  # Ctrl-C shut the context down under us: stop quietly
+            self.sim.stop()  # Ctrl-C shut the context down under us: stop quietly
 
     def _publish_due(self, sim_time: float) -> None:
-        cfg = self.config
-        if sim_time >= self._next_joint:
-            self._next_joint = sim_time + 1.0 / cfg.joint_state_rate_hz
+        if self._joints_due.due(sim_time):
             self._publish_joints()
-            if cfg.real_time_factor > 0:  # pace: sleep while ahead of the wall clock
-                ahead = (sim_time - self._sim0) / cfg.real_time_factor - (
-                    time.monotonic() - self._wall0
-                )
-                if ahead > 0:
-                    time.sleep(min(ahead, 0.1))
-                elif ahead < -0.5:  # fell behind (rendering): don't try to catch up
-                    self._wall0, self._sim0 = time.monotonic(), sim_time
-        if sim_time >= self._next_truth:
-            self._next_truth = sim_time + 0.1
+            self._pacer.pace(sim_time)
+        if self._truth_due.due(sim_time):
             self._publish_truth(sim_time)
-        if sim_time >= self._next_camera:
-            self._next_camera = sim_time + 1.0 / cfg.camera_rate_hz
+        if self._cameras_due.due(sim_time):
             if any(p.get_subscription_count() > 0 for p in self._cloud_pubs):
                 self._publish_clouds()
 
@@ -510,8 +464,7 @@ class SimNode(Node):
         return response
 
     def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=10)
+        self.sim.stop()
 
 
 def _mesh_spec(
