@@ -12,3 +12,6 @@ affordance_node:
 grasp_node:
   ros__parameters:
     ground_truth_topic: /sim_node/ground_truth  # verify the lift with the simulator's truth
+    arm:
+      result_topic: /sim_node/trajectory_result   # the simulated controller's verdicts
+      gripper_result_topic: /sim_node/gripper_result

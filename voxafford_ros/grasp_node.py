@@ -88,8 +88,9 @@ class GraspNodeConfig:
     detect_timeout_s: float = param(120.0, description="Longest wait for a detection (s)")
     base_frame: str = param("panda_link0", description="Frame of the planned grasp poses")
     ground_truth_topic: str = param(
-        "/sim_node/ground_truth",
-        description="Simulator ground truth (JSON) to verify the lift; empty on a real robot",
+        "",
+        description="Simulator ground truth (JSON) to verify the lift (sim_node: "
+        "/sim_node/ground_truth); empty on a real robot",
     )
     plan_grasps_count: int = param(
         5,

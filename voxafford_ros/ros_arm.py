@@ -43,12 +43,14 @@ class RosArmConfig:
     gripper_topic: str = param("/gripper/command", description="Gripper width command topic (m)")
     joint_states_topic: str = param("/joint_states", description="Joint state topic")
     result_topic: str = param(
-        "/sim_node/trajectory_result",
-        description="Controller's JSON result topic, if it has one (empty: none)",
+        "",
+        description="Controller's JSON result topic, if it has one (sim_node: "
+        "/sim_node/trajectory_result; empty: none, wait until the joints settle)",
     )
     gripper_result_topic: str = param(
-        "/sim_node/gripper_result",
-        description="Gripper's JSON result topic, if it has one (empty: wait until it stalls)",
+        "",
+        description="Gripper's JSON result topic, if it has one (sim_node: "
+        "/sim_node/gripper_result; empty: wait until it stalls)",
     )
     settle_tolerance_rad: float = param(
         0.01, description="A trajectory is done when every joint is this close to its end"

@@ -57,6 +57,14 @@ from voxafford_interfaces.srv import DetectAffordance, ResetScene
 from voxafford_ros.parameters import declare_config
 from voxafford_ros.runner import run_node
 
+#: The grasp_node parameters that connect it to this node (config/demo.yaml sets the same):
+#: the lift checked against the ground truth, and the controller's and gripper's verdicts.
+GRASP_NODE_PARAMETERS: dict[str, str] = {
+    "ground_truth_topic": "/sim_node/ground_truth",
+    "arm.result_topic": "/sim_node/trajectory_result",
+    "arm.gripper_result_topic": "/sim_node/gripper_result",
+}
+
 
 class _Preempted(Exception):
     """A newer trajectory arrived while one ran (raised on the simulation thread)."""

@@ -27,7 +27,9 @@ from msg_adapters.joints import joint_state_to_arrays
 from voxafford_core.robot import PANDA_JOINT_NAMES
 from voxafford_interfaces.action import Pick as PickAction
 from voxafford_ros.grasp_node import GraspNode
-from voxafford_ros.sim_node import SimNode
+from voxafford_ros.sim_node import GRASP_NODE_PARAMETERS, SimNode
+
+SIM_GRASP_PARAMETERS = [Parameter(k, value=v) for k, v in GRASP_NODE_PARAMETERS.items()]
 
 QUERY = "grasp the mug by its handle"
 
@@ -51,7 +53,8 @@ class Loop:
         self.grasp = GraspNode(
             context=context,
             parameter_overrides=[
-                Parameter("detect_service", value="/sim_node/ground_truth_affordance")
+                Parameter("detect_service", value="/sim_node/ground_truth_affordance"),
+                *SIM_GRASP_PARAMETERS,
             ],
         )
         self.client = rclpy.create_node("pick_client", context=context)

@@ -23,7 +23,9 @@ from voxafford_core.grasping.trajectory import FRANKA_Q_LOWER, FRANKA_Q_UPPER
 from voxafford_core.robot import PANDA_JOINT_NAMES
 from voxafford_interfaces.srv import DetectAffordance, PlanGrasps
 from voxafford_ros.grasp_node import GraspNode
-from voxafford_ros.sim_node import SimNode
+from voxafford_ros.sim_node import GRASP_NODE_PARAMETERS, SimNode
+
+SIM_GRASP_PARAMETERS = [Parameter(k, value=v) for k, v in GRASP_NODE_PARAMETERS.items()]
 
 QUERY = "grasp the mug by its handle"
 TRUTH = "/sim_node/ground_truth_affordance"
@@ -44,7 +46,8 @@ def scene(ros_context, tmp_path, wait_until):
         ],
     )
     grasp = GraspNode(
-        context=ros_context, parameter_overrides=[Parameter("detect_service", value=TRUTH)]
+        context=ros_context,
+        parameter_overrides=[Parameter("detect_service", value=TRUTH), *SIM_GRASP_PARAMETERS],
     )
     client = rclpy.create_node("plan_client", context=ros_context)
     states: list[JointState] = []

@@ -423,3 +423,16 @@ def test_launch_file_builds_the_described_nodes(monkeypatch, system_name: str) -
             arg = next(a for a in system.arguments if f"{node.name}/{name}" in a.sets)
             assert configuration.args == (arg.name,)
             assert value.kwargs["value_type"] is type(expected[name])
+
+
+def test_the_demo_connects_grasp_node_to_the_simulator_as_sim_node_says() -> None:
+    from voxafford_ros.grasp_node import GraspNodeConfig
+    from voxafford_ros.sim_node import GRASP_NODE_PARAMETERS
+
+    demo = yaml.safe_load((config_dir() / "demo.yaml").read_text())
+    grasp = flatten(demo["grasp_node"]["ros__parameters"])
+    assert {k: grasp[k] for k in GRASP_NODE_PARAMETERS} == GRASP_NODE_PARAMETERS
+    # The node's own defaults are a real robot's: no simulator topics.
+    defaults = GraspNodeConfig()
+    assert defaults.ground_truth_topic == "" and defaults.arm.result_topic == ""
+    assert defaults.arm.gripper_result_topic == ""
