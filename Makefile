@@ -2,6 +2,7 @@
 #   make test   set up, then lint and run the whole test suite
 #   make demo   set up, then run the demo (see README)
 #   make bench  set up, then run the benchmarks
+#   make train  set up, then train the shipped model from nothing and evaluate it (resumable)
 # Set-up: Debian packages (when missing) -> .venv with pinned requirements -> voxafford_interfaces
 # built with cmake into .venv -> this package installed (editable) with its ament index entries.
 
@@ -38,7 +39,7 @@ export VOXAFFORD_CACHE ?= $(HOME)/.cache/voxafford
 
 INTERFACE_SOURCES := $(shell find voxafford_interfaces -type f 2>/dev/null)
 
-.PHONY: test pytest demo bench lint format setup setup-unlocked clean distclean
+.PHONY: test pytest demo bench train lint format setup setup-unlocked clean distclean
 
 # Set-up runs under a lock: make invocations started side by side (several terminals, CI jobs)
 # take turns, so that none installs into .venv while another is half-way through the same step.
@@ -112,6 +113,12 @@ demo: setup
 
 bench: setup
 	@for b in bench/*.py; do echo "==> $$b"; $(PY) $$b $(BENCH_ARGS); done
+
+# The shipped model from nothing: data, every stage, the evaluation tables (runs/reproduce/
+# results.md); run it again after an interruption to continue. `TRAIN_ARGS="--ship"` then copies
+# the model to voxafford_core/checkpoints/small, `--ablation` adds the no-fusion ablation.
+train: setup
+	$(PY) -m voxafford_core.training.reproduce $(TRAIN_ARGS)
 
 # One benchmark, e.g. `make bench-pick BENCH_ARGS="--trials 2"`.
 bench-%: setup

@@ -1,0 +1,115 @@
+"""The one-command recipe (`make train`): its steps, skipping and resuming, and its tables."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from voxafford_core.training import reproduce
+
+
+def _arg(step: reproduce.Step, flag: str) -> str:
+    return step.argv[step.argv.index(flag) + 1]
+
+
+def test_recipe_trains_on_seed_1_and_evaluates_on_seed_1000_only(tmp_path):
+    steps = reproduce.training_steps(tmp_path, reproduce.CONFIG, ablation=True)
+    train, held_out = steps[0], steps[1]
+    assert _arg(train, "--seed") == "1" and _arg(held_out, "--seed") == "1000"
+    train_dir = Path(_arg(train, "--out"))
+    for step in steps[2:]:
+        data = [a for a in step.argv if a.startswith("data_dir=")]
+        assert data == [f"data_dir={train_dir}"], step.name
+    for step in reproduce.evaluation_steps(tmp_path, tmp_path / reproduce.MODEL, "model"):
+        if "--data" in step.argv:
+            assert Path(_arg(step, "--data")) == Path(_arg(held_out, "--out"))
+
+
+def test_recipe_continues_stage_1_then_runs_stage_2_and_the_ablation_from_the_same_stage_1(
+    tmp_path,
+):
+    steps = {s.name: s for s in reproduce.training_steps(tmp_path, reproduce.CONFIG, ablation=True)}
+    s1 = tmp_path / "s1" / "stage1"
+    cont = steps["stage 1 continued at half the rate"]
+    assert f"init_from={s1 / 'model'}" in cont.argv
+    assert f"stage1.prompt_teacher={s1 / 'part_prompts.safetensors'}" in cont.argv
+    final = steps["stage 2: affordance instructions"]
+    assert final.output == tmp_path / reproduce.MODEL
+    assert _arg(final, "--stage") == "2" and Path(_arg(final, "--output")) == tmp_path / "s1b"
+    ablation = steps["ablation: stage 2 without the fusion"]
+    assert "use_fusion=false" in ablation.argv
+    assert f"init_from={tmp_path / 's1b' / 'stage1' / 'model'}" in ablation.argv
+    assert ablation.output == tmp_path / reproduce.ABLATION
+    assert "ablation: stage 2 without the fusion" not in {
+        s.name for s in reproduce.training_steps(tmp_path, reproduce.CONFIG, ablation=False)
+    }
+
+
+def _writer(path: Path, code: int = 0) -> tuple[str, ...]:
+    script = (
+        f"import pathlib; pathlib.Path({str(path)!r}).write_text('x'); raise SystemExit({code})"
+    )
+    return (sys.executable, "-c", script)
+
+
+def test_run_steps_skips_finished_steps_and_keeps_time_over_interruptions(tmp_path, capsys):
+    done, todo = tmp_path / "done", tmp_path / "todo"
+    done.write_text("earlier")
+    timings = tmp_path / "timings.json"
+    timings.write_text(json.dumps({"b": 10.0}))
+    steps = [reproduce.Step("a", done, _writer(done)), reproduce.Step("b", todo, _writer(todo))]
+    reproduce.run_steps(steps, timings)
+    assert done.read_text() == "earlier"  # not run again
+    assert todo.read_text() == "x"
+    spent = json.loads(timings.read_text())
+    assert set(spent) == {"b"} and spent["b"] > 10.0
+    assert "[1/2] a: done" in capsys.readouterr().out
+
+
+def test_a_failed_step_stops_the_recipe_with_how_to_continue(tmp_path):
+    first, second = tmp_path / "first", tmp_path / "second"
+    steps = [
+        reproduce.Step("fails", first, _writer(first, code=3)),
+        reproduce.Step("never", second, _writer(second)),
+    ]
+    with pytest.raises(SystemExit, match=r"'fails' failed \(exit 3\).*run the same command again"):
+        reproduce.run_steps(steps, tmp_path / "timings.json")
+    assert not second.exists()
+    assert "fails" in json.loads((tmp_path / "timings.json").read_text())
+
+
+def _metrics(model_i: float, base_i: float, model_c: float, base_c: float) -> dict:
+    return {
+        "instance": {"mIoU": model_i},
+        "class": {"mIoU": model_c},
+        "all_positive": {"instance": {"mIoU": base_i}, "class": {"mIoU": base_c}},
+    }
+
+
+def test_summary_puts_every_figure_beside_the_all_positive_baseline(tmp_path):
+    out = tmp_path / "results"
+    out.mkdir()
+    cells = [f"{s}_{v}" for s in reproduce.SPLITS for v in reproduce.VIEWS]
+    cells += [f"natural_{v}" for v in reproduce.VIEWS]
+    for k, cell in enumerate(cells):
+        metrics = _metrics(40.0 + k, 30.0, 10.0 + k, 5.0)
+        (out / f"model_{cell}.json").write_text(json.dumps(metrics))
+    real = {"mean_iou": 0.5, "all_positive_iou": 0.25, "meshes": [{}, {}, {}]}
+    (out / "model_real_handles.json").write_text(json.dumps(real))
+    (tmp_path / "timings.json").write_text(json.dumps({"stage 1": 600.0, "stage 2": 1200.0}))
+    summary = reproduce.summarise(tmp_path, ["model"])
+    assert summary["model"]["natural_partial"] == {
+        "mIoU_i": 40.0 + len(cells) - 1,
+        "all_positive_mIoU_i": 30.0,
+        "mIoU_c": 10.0 + len(cells) - 1,
+        "all_positive_mIoU_c": 5.0,
+    }
+    table = (tmp_path / "results.md").read_text()
+    assert "| open-set, full view | 40.00 | 30.00 | +10.00 | 10.00 | 5.00 |" in table
+    assert "| natural-language queries, partial view | 47.00 | 30.00 | +17.00 |" in table
+    assert "mean IoU 0.500 over 3 meshes (all-positive 0.250)" in table
+    assert "| all | 30.0 |" in table
+    assert json.loads((tmp_path / "results.json").read_text())["wall_time_s"]["stage 2"] == 1200

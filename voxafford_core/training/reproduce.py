@@ -1,0 +1,290 @@
+"""The shipped model from nothing, in one command: data, every stage, the evaluation tables.
+
+    python -m voxafford_core.training.reproduce [--work runs/reproduce] [--ablation] [--ship]
+
+(``make train``). Steps, each the command the README's "Training and evaluation" shows:
+
+1. data: 440 training shapes (seed 1, two partial views each) and 110 held-out ones (seed 1000);
+2. stage 0 (encoders) and stage 1 (part segmentation) of ``configs/small.yaml`` in ``WORK/s1``;
+3. stage 1 continued at half the rate from there (``WORK/s1b``), then stage 2 there: the model;
+4. ``--ablation``: stage 2 without the voxel-token fusion from the same stage 1
+   (``WORK/no_fusion``);
+5. the evaluation: open, closed and ood splits in full and partial view, the natural-language
+   held-out set, the real meshes' handle queries; ``WORK/results.md`` and ``WORK/results.json``
+   gather them, each beside the all-positive baseline, and the paired comparison with the
+   ablation when it ran.
+
+Every step is skipped when its output exists and a stage interrupted part-way resumes from its
+last saved state, so the command picks up where it stopped. ``WORK/timings.json`` keeps each
+step's wall time, summed over interruptions. ``--ship`` copies the final checkpoint, unchanged,
+to ``voxafford_core/checkpoints/small`` (the model every node and tool loads by default).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from voxafford_core import DEFAULT_CHECKPOINT
+
+REPO = Path(__file__).resolve().parents[2]
+CONFIG = REPO / "configs" / "small.yaml"
+MODEL = Path("s1b") / "stage2" / "model"  # the final checkpoint, inside WORK
+ABLATION = Path("no_fusion") / "stage2" / "model"
+SPLITS = ("open", "closed", "ood")
+VIEWS = ("full", "partial")
+
+
+@dataclass(frozen=True)
+class Step:
+    """One command of the recipe; done when ``output`` exists."""
+
+    name: str
+    output: Path
+    argv: tuple[str, ...]
+
+
+def _module(name: str, *args: str) -> tuple[str, ...]:
+    return (sys.executable, "-m", name, *args)
+
+
+def training_steps(work: Path, config: Path, *, ablation: bool) -> list[Step]:
+    """Data generation and the training stages, in order."""
+    train, evaluation = work / "data" / "train", work / "data" / "eval"
+    s1, s1b, nf = work / "s1", work / "s1b", work / "no_fusion"
+    base = ("--config", str(config), f"data_dir={train}")
+    steps = [
+        Step(
+            "data: training shapes",
+            train / "manifest.json",
+            _module(
+                "voxafford_core.data.generate",
+                *("--out", str(train), "--seed", "1", "--shapes-per-class", "20"),
+                *("--val-fraction", "0", "--views-per-shape", "2"),
+            ),
+        ),
+        Step(
+            "data: held-out shapes",
+            evaluation / "manifest.json",
+            _module(
+                "voxafford_core.data.generate",
+                *("--out", str(evaluation), "--seed", "1000", "--shapes-per-class", "5"),
+                *("--val-fraction", "1", "--views-per-shape", "1"),
+            ),
+        ),
+        Step(
+            "stage 0: encoders",
+            s1 / "stage0" / "model",
+            _module("voxafford_core.training.train", *base, "--stage", "0", "--output", str(s1)),
+        ),
+        Step(
+            "stage 1: part segmentation",
+            s1 / "stage1" / "model",
+            _module("voxafford_core.training.train", *base, "--stage", "1", "--output", str(s1)),
+        ),
+        Step(
+            "stage 1 continued at half the rate",
+            s1b / "stage1" / "model",
+            _module(
+                "voxafford_core.training.train",
+                *base,
+                *("--stage", "1", "--output", str(s1b)),
+                f"init_from={s1 / 'stage1' / 'model'}",
+                f"stage1.prompt_teacher={s1 / 'stage1' / 'part_prompts.safetensors'}",
+                "stage1.lr=0.0005",
+            ),
+        ),
+        Step(
+            "stage 2: affordance instructions",
+            s1b / "stage2" / "model",
+            _module("voxafford_core.training.train", *base, "--stage", "2", "--output", str(s1b)),
+        ),
+    ]
+    if ablation:
+        steps.append(
+            Step(
+                "ablation: stage 2 without the fusion",
+                nf / "stage2" / "model",
+                _module(
+                    "voxafford_core.training.train",
+                    *base,
+                    *("--stage", "2", "--output", str(nf)),
+                    "use_fusion=false",
+                    "stage2.fit_fusion=false",
+                    f"init_from={s1b / 'stage1' / 'model'}",
+                    f"stage2.prompt_teacher={s1b / 'stage1' / 'part_prompts.safetensors'}",
+                ),
+            )
+        )
+    return steps
+
+
+def evaluation_steps(work: Path, model: Path, name: str) -> list[Step]:
+    """The held-out cells of one checkpoint, each writing metrics and per-instance records."""
+    data, out = work / "data" / "eval", work / "results"
+    steps = []
+    cells = [(s, v, None) for s in SPLITS for v in VIEWS] + [
+        ("closed", v, "natural") for v in VIEWS
+    ]
+    for split, view, queries in cells:
+        cell = f"{name}_{'natural' if queries else split}_{view}"
+        argv = ["--checkpoint", str(model), "--data", str(data), "--split", split]
+        argv += ["--view", view, "--out", str(out / f"{cell}.json")]
+        argv += ["--records", str(out / f"{cell}.jsonl"), "--renders", str(out / "renders" / cell)]
+        if queries:
+            argv += ["--queries", queries]
+        steps.append(
+            Step(
+                f"evaluate {cell}", out / f"{cell}.json", _module("voxafford_core.evaluate", *argv)
+            )
+        )
+    real = out / f"{name}_real_handles.json"
+    steps.append(
+        Step(
+            f"evaluate {name}: real meshes, handle queries",
+            real,
+            (
+                sys.executable,
+                str(REPO / "tools" / "label_real_meshes.py"),
+                *("--predict", "--checkpoint", str(model), "--results", str(real)),
+                *("--renders", str(out / "renders" / f"{name}_real")),
+            ),
+        )
+    )
+    return steps
+
+
+def run_steps(steps: Sequence[Step], timings_path: Path) -> None:
+    """Run each step whose output is missing; add its wall time to ``timings_path``."""
+    timings = json.loads(timings_path.read_text()) if timings_path.exists() else {}
+    for i, step in enumerate(steps, 1):
+        if step.output.exists():
+            print(f"[{i}/{len(steps)}] {step.name}: done ({step.output})", flush=True)
+            continue
+        print(f"[{i}/{len(steps)}] {step.name}: {' '.join(step.argv[1:])}", flush=True)
+        start = time.monotonic()
+        result = subprocess.run(step.argv, check=False)
+        timings[step.name] = timings.get(step.name, 0.0) + time.monotonic() - start
+        timings_path.parent.mkdir(parents=True, exist_ok=True)
+        timings_path.write_text(json.dumps(timings, indent=2) + "\n")
+        if result.returncode != 0 or not step.output.exists():
+            raise SystemExit(
+                f"step '{step.name}' failed (exit {result.returncode}); fix the cause and run "
+                "the same command again: finished steps are kept and the stage resumes"
+            )
+
+
+def _row(label: str, metrics: dict) -> str:
+    m, b = metrics["instance"]["mIoU"], metrics["all_positive"]["instance"]["mIoU"]
+    return (
+        f"| {label} | {m:.2f} | {b:.2f} | {m - b:+.2f} | {metrics['class']['mIoU']:.2f} | "
+        f"{metrics['all_positive']['class']['mIoU']:.2f} |"
+    )
+
+
+def summarise(work: Path, names: Sequence[str]) -> dict:
+    """``WORK/results.md`` and ``WORK/results.json`` from the evaluation outputs."""
+    out = work / "results"
+    summary: dict = {}
+    lines = []
+    for name in names:
+        lines += [
+            f"### {name}",
+            "",
+            "| held-out set | mIoU^i | all-positive | margin | mIoU^c | all-positive mIoU^c |",
+            "| --- | ---: | ---: | ---: | ---: | ---: |",
+        ]
+        cells = [(f"{s}_{v}", f"{s}-set, {v} view") for s in SPLITS for v in VIEWS]
+        cells += [(f"natural_{v}", f"natural-language queries, {v} view") for v in VIEWS]
+        summary[name] = {}
+        for key, label in cells:
+            metrics = json.loads((out / f"{name}_{key}.json").read_text())
+            summary[name][key] = {
+                "mIoU_i": metrics["instance"]["mIoU"],
+                "all_positive_mIoU_i": metrics["all_positive"]["instance"]["mIoU"],
+                "mIoU_c": metrics["class"]["mIoU"],
+                "all_positive_mIoU_c": metrics["all_positive"]["class"]["mIoU"],
+            }
+            lines.append(_row(label, metrics))
+        real = json.loads((out / f"{name}_real_handles.json").read_text())
+        summary[name]["real_handles"] = {
+            "mean_iou": real["mean_iou"],
+            "all_positive_iou": real["all_positive_iou"],
+            "meshes": len(real["meshes"]),
+        }
+        lines += [
+            "",
+            f"Real meshes, handle queries in everyday words: mean IoU {real['mean_iou']:.3f} "
+            f"over {len(real['meshes'])} meshes (all-positive {real['all_positive_iou']:.3f}).",
+            "",
+        ]
+    comparison = out / "compare.json"
+    if comparison.exists():
+        rows = json.loads(comparison.read_text())
+        summary["compare"] = rows
+        lines += ["### full model against the ablation (paired, 95 % bootstrap interval)", ""]
+        lines += ["```", json.dumps(rows, indent=1), "```", ""]
+    timings_path = work / "timings.json"
+    if timings_path.exists():
+        timings = json.loads(timings_path.read_text())
+        summary["wall_time_s"] = timings
+        total = sum(timings.values())
+        lines += ["### wall time", "", "| step | minutes |", "| --- | ---: |"]
+        lines += [f"| {k} | {v / 60:.1f} |" for k, v in timings.items()]
+        lines += [f"| all | {total / 60:.1f} |", ""]
+    (work / "results.md").write_text("\n".join(lines) + "\n")
+    (work / "results.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m voxafford_core.training.reproduce", description=__doc__.split("\n")[0]
+    )
+    parser.add_argument("--work", default="runs/reproduce", help="directory of every output")
+    parser.add_argument("--config", default=str(CONFIG), help="training config (YAML)")
+    parser.add_argument(
+        "--ablation", action="store_true", help="also train and compare the no-fusion ablation"
+    )
+    parser.add_argument(
+        "--ship",
+        action="store_true",
+        help=f"copy the final checkpoint to {DEFAULT_CHECKPOINT} (the default model)",
+    )
+    args = parser.parse_args(argv)
+    work = Path(args.work).resolve()
+    timings = work / "timings.json"
+    run_steps(training_steps(work, Path(args.config), ablation=args.ablation), timings)
+    names = ["model"]
+    steps = evaluation_steps(work, work / MODEL, "model")
+    if args.ablation:
+        names.append("no_fusion")
+        steps += evaluation_steps(work, work / ABLATION, "no_fusion")
+    run_steps(steps, timings)
+    if args.ablation and not (work / "results" / "compare.json").exists():
+        records = work / "results"
+        a = [str(records / f"model_{c}.jsonl") for c in ("natural_full", "natural_partial")]
+        b = [str(records / f"no_fusion_{c}.jsonl") for c in ("natural_full", "natural_partial")]
+        subprocess.run(
+            (
+                *_module("voxafford_core.compare", "--a", *a, "--b", *b),
+                *("--names", "full", "w/o fusion", "--out", str(records / "compare.json")),
+            ),
+            check=True,
+        )
+    summarise(work, names)
+    print((work / "results.md").read_text())
+    if args.ship:
+        shutil.copytree(work / MODEL, DEFAULT_CHECKPOINT, dirs_exist_ok=True)
+        print(f"shipped: {work / MODEL} -> {DEFAULT_CHECKPOINT}")
+
+
+if __name__ == "__main__":
+    main()
