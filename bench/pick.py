@@ -33,7 +33,6 @@ its last line, JSON ``{"set", "strict", "lenient", "trials", "per_object", "per_
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import statistics
 import sys
@@ -158,35 +157,6 @@ def clutter_for(target: str, seed: int) -> list[str]:
     return chosen
 
 
-def reset(session: SimPickSession, seed: int, timeout_s: float = 300.0, **fields):
-    """A new scene from ``~/reset_scene`` fields (object or mesh, clutter, ...)."""
-    from voxafford_interfaces.srv import ResetScene
-
-    reply = session.call(session._reset, ResetScene.Request(seed=seed, **fields), timeout_s)
-    session.latest.clear()
-    return reply
-
-
-def fresh_truth(session: SimPickSession, timeout_s: float = 10.0) -> dict:
-    """sim_node's ground truth published after now (the state the pick left)."""
-    session.latest.pop("truth", None)
-    deadline = time.monotonic() + timeout_s
-    while "truth" not in session.latest and time.monotonic() < deadline:
-        session.executor.spin_once(timeout_sec=0.1)
-    return session.truth()
-
-
-def pick(session: SimPickSession, query: str, object_name: str):
-    if object_name and "object_name" in inspect.signature(session.pick).parameters:
-        return session.pick(query, object_name=object_name)
-    if object_name:
-        from voxafford_interfaces.srv import Pick
-
-        request = Pick.Request(query=query, object_name=object_name)
-        return session.call(session._pick, request, 600.0)
-    return session.pick(query)
-
-
 # --- the run ---------------------------------------------------------------------------------
 
 
@@ -281,11 +251,11 @@ def main(argv: list[str] | None = None) -> int:
                 if args.scene_set == "clutter":
                     clutter = clutter_for(name, seed)
                     fields["clutter"] = clutter
-                reply = reset(session, seed, **fields)
+                reply = session.reset(seed=seed, timeout_s=300.0, **fields)
                 if not reply.success and clutter:  # no room for that many: one fewer
                     clutter = clutter[:-1]
                     fields["clutter"] = clutter
-                    reply = reset(session, seed, **fields)
+                    reply = session.reset(seed=seed, timeout_s=300.0, **fields)
                 if not reply.success:
                     raise RuntimeError(reply.message)
                 # The first detection also waits for the model to load (minutes on a busy CPU).
@@ -293,8 +263,8 @@ def main(argv: list[str] | None = None) -> int:
                 if not session.wait_for_clouds(timeout_s=600.0 if first else 60.0):
                     print("note: no detection answered with fresh clouds; trying anyway")
                 t0 = time.monotonic()
-                answer = pick(session, query, target["query_name"] if args.object_name else "")
-                truth = fresh_truth(session)
+                answer = session.pick(query, target["query_name"] if args.object_name else "")
+                truth = session.fresh_truth()
                 strict = bool(answer.success and truth.get("strict"))
                 lenient = bool(answer.success and truth.get("lenient"))
                 others_lifted = [

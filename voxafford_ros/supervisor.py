@@ -216,10 +216,13 @@ class SimPickSession:
             self.executor.spin_once(timeout_sec=0.05)
         return future.result()
 
-    def reset(self, object: str, seed: int, timeout_s: float = 120.0):
+    def reset(self, object: str = "", seed: int = 0, timeout_s: float = 120.0, **fields):
+        """A new scene: ``~/reset_scene`` with ``object`` (or ``mesh=...``, ``clutter=[...]``,
+        any other ResetScene field) and ``seed``."""
         from voxafford_interfaces.srv import ResetScene
 
-        reply = self.call(self._reset, ResetScene.Request(object=object, seed=seed), timeout_s)
+        request = ResetScene.Request(object=object, seed=seed, **fields)
+        reply = self.call(self._reset, request, timeout_s)
         self.latest.clear()
         return reply
 
@@ -235,10 +238,11 @@ class SimPickSession:
             time.sleep(0.5)
         return False
 
-    def pick(self, query: str, timeout_s: float = 600.0):
+    def pick(self, query: str, object_name: str = "", timeout_s: float = 600.0):
+        """grasp_node's ``~/pick`` service: the whole pick, answered when it ends."""
         from voxafford_interfaces.srv import Pick
 
-        return self.call(self._pick, Pick.Request(query=query), timeout_s)
+        return self.call(self._pick, Pick.Request(query=query, object_name=object_name), timeout_s)
 
     def true_region(self, query: str, timeout_s: float = 60.0):
         """The object's points as the cameras see them ``(N, 3)`` (base frame) and its true
@@ -252,8 +256,17 @@ class SimPickSession:
         return cloud_to_xyz(reply.cloud, copy=True), read_field(reply.cloud, "mask").astype(bool)
 
     def truth(self) -> dict:
+        """sim_node's newest ground truth (``{}`` before the first)."""
         msg = self.latest.get("truth")
         return json.loads(msg.data) if msg is not None else {}
+
+    def fresh_truth(self, timeout_s: float = 10.0) -> dict:
+        """sim_node's ground truth published after now (e.g. the state a pick left)."""
+        self.latest.pop("truth", None)
+        deadline = time.monotonic() + timeout_s
+        while "truth" not in self.latest and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.1)
+        return self.truth()
 
     def close(self) -> dict[str, int]:
         import rclpy
