@@ -116,7 +116,7 @@ bench: setup
 
 # The shipped model from nothing: data, every stage, the evaluation tables (runs/reproduce/
 # results.md); run it again after an interruption to continue. `TRAIN_ARGS="--ship"` then copies
-# the model to voxafford_core/checkpoints/small, `--ablation` adds the no-fusion ablation.
+# the model to voxafford_core/checkpoints/small, `--ablations no_fusion lora` adds stage-2 variants.
 train: setup
 	$(PY) -m voxafford_core.training.reproduce $(TRAIN_ARGS)
 

@@ -1,18 +1,19 @@
 """The shipped model from nothing, in one command: data, every stage, the evaluation tables.
 
-    python -m voxafford_core.training.reproduce [--work runs/reproduce] [--ablation] [--ship]
+    python -m voxafford_core.training.reproduce [--work runs/reproduce] [--ablations NAME ...]
+        [--ship]
 
 (``make train``). Steps, each the command the README's "Training and evaluation" shows:
 
 1. data: 440 training shapes (seed 1, two partial views each) and 110 held-out ones (seed 1000);
 2. stage 0 (encoders) and stage 1 (part segmentation) of ``configs/small.yaml`` in ``WORK/s1``;
 3. stage 1 continued at half the rate from there (``WORK/s1b``), then stage 2 there: the model;
-4. ``--ablation``: stage 2 without the voxel-token fusion from the same stage 1
-   (``WORK/no_fusion``);
+4. ``--ablations``: stage 2 again from the same stage 1 with one thing changed
+   (:data:`ABLATIONS`: ``no_fusion``, ``lora``), each in ``WORK/NAME``;
 5. the evaluation: open, closed and ood splits in full and partial view, the natural-language
    held-out set, the real meshes' handle queries; ``WORK/results.md`` and ``WORK/results.json``
-   gather them, each beside the all-positive baseline, and the paired comparison with the
-   ablation when it ran.
+   gather them, each beside the all-positive baseline, and the paired comparison of the model
+   with each ablation on the natural-language set.
 
 Every step is skipped when its output exists and a stage interrupted part-way resumes from its
 last saved state, so the command picks up where it stopped. ``WORK/timings.json`` keeps each
@@ -37,7 +38,26 @@ from voxafford_core import DEFAULT_CHECKPOINT
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "configs" / "small.yaml"
 MODEL = Path("s1b") / "stage2" / "model"  # the final checkpoint, inside WORK
-ABLATION = Path("no_fusion") / "stage2" / "model"
+#: Stage-2 variants at the same budget from the same stage 1: what each changes, as overrides.
+ABLATIONS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "no_fusion": (
+        "without the voxel-token fusion (t_hat = t)",
+        ("use_fusion=false", "stage2.fit_fusion=false"),
+    ),
+    "lora": (
+        "with the LLM's LoRA trained (at stage2.query_lr_scale x lr, as the query path)",
+        ("stage2.frozen_groups=[aff_tokens,scene_projector]",),
+    ),
+}
+#: The cells each ablation is compared with the model on, instance by instance.
+COMPARED = ("natural_full", "natural_partial")
+
+
+def ablation_model(name: str) -> Path:
+    """Where ablation ``name``'s checkpoint is, inside WORK."""
+    return Path(name) / "stage2" / "model"
+
+
 SPLITS = ("open", "closed", "ood")
 VIEWS = ("full", "partial")
 
@@ -55,10 +75,10 @@ def _module(name: str, *args: str) -> tuple[str, ...]:
     return (sys.executable, "-m", name, *args)
 
 
-def training_steps(work: Path, config: Path, *, ablation: bool) -> list[Step]:
+def training_steps(work: Path, config: Path, *, ablations: Sequence[str] = ()) -> list[Step]:
     """Data generation and the training stages, in order."""
     train, evaluation = work / "data" / "train", work / "data" / "eval"
-    s1, s1b, nf = work / "s1", work / "s1b", work / "no_fusion"
+    s1, s1b = work / "s1", work / "s1b"
     base = ("--config", str(config), f"data_dir={train}")
     steps = [
         Step(
@@ -107,17 +127,17 @@ def training_steps(work: Path, config: Path, *, ablation: bool) -> list[Step]:
             _module("voxafford_core.training.train", *base, "--stage", "2", "--output", str(s1b)),
         ),
     ]
-    if ablation:
+    for name in ablations:
+        what, overrides = ABLATIONS[name]
         steps.append(
             Step(
-                "ablation: stage 2 without the fusion",
-                nf / "stage2" / "model",
+                f"ablation {name}: stage 2 {what}",
+                work / ablation_model(name),
                 _module(
                     "voxafford_core.training.train",
                     *base,
-                    *("--stage", "2", "--output", str(nf)),
-                    "use_fusion=false",
-                    "stage2.fit_fusion=false",
+                    *("--stage", "2", "--output", str(work / name)),
+                    *overrides,
                     f"init_from={s1b / 'stage1' / 'model'}",
                     f"stage2.prompt_teacher={s1b / 'stage1' / 'part_prompts.safetensors'}",
                 ),
@@ -225,12 +245,24 @@ def summarise(work: Path, names: Sequence[str]) -> dict:
             f"over {len(real['meshes'])} meshes (all-positive {real['all_positive_iou']:.3f}).",
             "",
         ]
-    comparison = out / "compare.json"
-    if comparison.exists():
+    for name in names[1:]:
+        comparison = out / f"compare_{name}.json"
+        if not comparison.exists():
+            continue
         rows = json.loads(comparison.read_text())
-        summary["compare"] = rows
-        lines += ["### full model against the ablation (paired, 95 % bootstrap interval)", ""]
-        lines += ["```", json.dumps(rows, indent=1), "```", ""]
+        summary.setdefault("compare", {})[name] = rows
+        lines += [
+            f"### the model against {name}, natural-language queries (paired over clouds)",
+            "",
+            f"| cells | instances | model | {name} | difference | 95 % interval |",
+            "| --- | ---: | ---: | ---: | ---: | --- |",
+        ]
+        lines += [
+            f"| {r['group']} | {r['instances']} | {r['a']:.2f} | {r['b']:.2f} | "
+            f"{r['diff']:+.2f} | [{r['low']:+.2f}, {r['high']:+.2f}] |"
+            for r in rows
+        ]
+        lines.append("")
     timings_path = work / "timings.json"
     if timings_path.exists():
         timings = json.loads(timings_path.read_text())
@@ -251,7 +283,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--work", default="runs/reproduce", help="directory of every output")
     parser.add_argument("--config", default=str(CONFIG), help="training config (YAML)")
     parser.add_argument(
-        "--ablation", action="store_true", help="also train and compare the no-fusion ablation"
+        "--ablations",
+        nargs="+",
+        default=[],
+        choices=sorted(ABLATIONS),
+        help="also train these stage-2 variants and compare each with the model: "
+        + "; ".join(f"{k}: {v[0]}" for k, v in ABLATIONS.items()),
     )
     parser.add_argument(
         "--ship",
@@ -261,21 +298,23 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parser.parse_args(argv)
     work = Path(args.work).resolve()
     timings = work / "timings.json"
-    run_steps(training_steps(work, Path(args.config), ablation=args.ablation), timings)
-    names = ["model"]
+    run_steps(training_steps(work, Path(args.config), ablations=args.ablations), timings)
+    names = ["model", *args.ablations]
     steps = evaluation_steps(work, work / MODEL, "model")
-    if args.ablation:
-        names.append("no_fusion")
-        steps += evaluation_steps(work, work / ABLATION, "no_fusion")
+    for name in args.ablations:
+        steps += evaluation_steps(work, work / ablation_model(name), name)
     run_steps(steps, timings)
-    if args.ablation and not (work / "results" / "compare.json").exists():
-        records = work / "results"
-        a = [str(records / f"model_{c}.jsonl") for c in ("natural_full", "natural_partial")]
-        b = [str(records / f"no_fusion_{c}.jsonl") for c in ("natural_full", "natural_partial")]
+    records = work / "results"
+    for name in args.ablations:
+        if (records / f"compare_{name}.json").exists():
+            continue
         subprocess.run(
             (
-                *_module("voxafford_core.compare", "--a", *a, "--b", *b),
-                *("--names", "full", "w/o fusion", "--out", str(records / "compare.json")),
+                *_module("voxafford_core.compare", "--a"),
+                *(str(records / f"model_{c}.jsonl") for c in COMPARED),
+                "--b",
+                *(str(records / f"{name}_{c}.jsonl") for c in COMPARED),
+                *("--names", "model", name, "--out", str(records / f"compare_{name}.json")),
             ),
             check=True,
         )

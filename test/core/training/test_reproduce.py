@@ -16,7 +16,7 @@ def _arg(step: reproduce.Step, flag: str) -> str:
 
 
 def test_recipe_trains_on_seed_1_and_evaluates_on_seed_1000_only(tmp_path):
-    steps = reproduce.training_steps(tmp_path, reproduce.CONFIG, ablation=True)
+    steps = reproduce.training_steps(tmp_path, reproduce.CONFIG, ablations=["no_fusion", "lora"])
     train, held_out = steps[0], steps[1]
     assert _arg(train, "--seed") == "1" and _arg(held_out, "--seed") == "1000"
     train_dir = Path(_arg(train, "--out"))
@@ -31,7 +31,12 @@ def test_recipe_trains_on_seed_1_and_evaluates_on_seed_1000_only(tmp_path):
 def test_recipe_continues_stage_1_then_runs_stage_2_and_the_ablation_from_the_same_stage_1(
     tmp_path,
 ):
-    steps = {s.name: s for s in reproduce.training_steps(tmp_path, reproduce.CONFIG, ablation=True)}
+    steps = {
+        s.name: s
+        for s in reproduce.training_steps(
+            tmp_path, reproduce.CONFIG, ablations=["no_fusion", "lora"]
+        )
+    }
     s1 = tmp_path / "s1" / "stage1"
     cont = steps["stage 1 continued at half the rate"]
     assert f"init_from={s1 / 'model'}" in cont.argv
@@ -39,13 +44,22 @@ def test_recipe_continues_stage_1_then_runs_stage_2_and_the_ablation_from_the_sa
     final = steps["stage 2: affordance instructions"]
     assert final.output == tmp_path / reproduce.MODEL
     assert _arg(final, "--stage") == "2" and Path(_arg(final, "--output")) == tmp_path / "s1b"
-    ablation = steps["ablation: stage 2 without the fusion"]
-    assert "use_fusion=false" in ablation.argv
-    assert f"init_from={tmp_path / 's1b' / 'stage1' / 'model'}" in ablation.argv
-    assert ablation.output == tmp_path / reproduce.ABLATION
-    assert "ablation: stage 2 without the fusion" not in {
-        s.name for s in reproduce.training_steps(tmp_path, reproduce.CONFIG, ablation=False)
-    }
+    for name, override in [
+        ("no_fusion", "use_fusion=false"),
+        ("lora", "stage2.frozen_groups=[aff_tokens,scene_projector]"),
+    ]:
+        (ablation,) = [s for k, s in steps.items() if k.startswith(f"ablation {name}:")]
+        assert override in ablation.argv
+        assert f"init_from={tmp_path / 's1b' / 'stage1' / 'model'}" in ablation.argv
+        assert ablation.output == tmp_path / reproduce.ablation_model(name)
+        assert _arg(ablation, "--stage") == "2"
+    # The budget is the model's: no ablation overrides a step count or a learning rate.
+    for _, overrides in reproduce.ABLATIONS.values():
+        assert not any("steps" in o or "lr" in o.split("=")[0] for o in overrides)
+    assert not any(
+        k.startswith("ablation") for k in
+        (s.name for s in reproduce.training_steps(tmp_path, reproduce.CONFIG))
+    )  # fmt: skip
 
 
 def _writer(path: Path, code: int = 0) -> tuple[str, ...]:
@@ -94,13 +108,17 @@ def test_summary_puts_every_figure_beside_the_all_positive_baseline(tmp_path):
     out.mkdir()
     cells = [f"{s}_{v}" for s in reproduce.SPLITS for v in reproduce.VIEWS]
     cells += [f"natural_{v}" for v in reproduce.VIEWS]
-    for k, cell in enumerate(cells):
-        metrics = _metrics(40.0 + k, 30.0, 10.0 + k, 5.0)
-        (out / f"model_{cell}.json").write_text(json.dumps(metrics))
     real = {"mean_iou": 0.5, "all_positive_iou": 0.25, "meshes": [{}, {}, {}]}
-    (out / "model_real_handles.json").write_text(json.dumps(real))
+    for name in ("model", "lora"):
+        for k, cell in enumerate(cells):
+            metrics = _metrics(40.0 + k, 30.0, 10.0 + k, 5.0)
+            (out / f"{name}_{cell}.json").write_text(json.dumps(metrics))
+        (out / f"{name}_real_handles.json").write_text(json.dumps(real))
     (tmp_path / "timings.json").write_text(json.dumps({"stage 1": 600.0, "stage 2": 1200.0}))
-    summary = reproduce.summarise(tmp_path, ["model"])
+    row = {"group": "all", "instances": 20, "clouds": 10, "a": 45.0, "b": 41.5, "diff": 3.5,
+           "low": 1.25, "high": 5.5, "p_not_ahead": 0.001}  # fmt: skip
+    (out / "compare_lora.json").write_text(json.dumps([row]))
+    summary = reproduce.summarise(tmp_path, ["model", "lora"])
     assert summary["model"]["natural_partial"] == {
         "mIoU_i": 40.0 + len(cells) - 1,
         "all_positive_mIoU_i": 30.0,
@@ -112,4 +130,5 @@ def test_summary_puts_every_figure_beside_the_all_positive_baseline(tmp_path):
     assert "| natural-language queries, partial view | 47.00 | 30.00 | +17.00 |" in table
     assert "mean IoU 0.500 over 3 meshes (all-positive 0.250)" in table
     assert "| all | 30.0 |" in table
+    assert "| all | 20 | 45.00 | 41.50 | +3.50 | [+1.25, +5.50] |" in table
     assert json.loads((tmp_path / "results.json").read_text())["wall_time_s"]["stage 2"] == 1200
