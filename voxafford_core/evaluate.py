@@ -75,6 +75,8 @@ SPLIT_FILE = "val"
 SPLITS = ("open", "closed", "ood")
 """Evaluation splits: the vocabulary asked with, and for ``ood`` the pairs asked about."""
 
+#: Instructions whose tokens an evaluation keeps (a few KB each): every phrasing of a cell.
+EVAL_TOKEN_CACHE = 8192
 NATURAL_QUERIES = Path(__file__).parent / "data" / "heldout" / "natural_queries.json"
 """The natural-language held-out query set (``--queries natural``)."""
 
@@ -554,7 +556,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, dict[str, float]]:
         torch.set_num_threads(args.threads)
     if args.samplings < 1:
         raise SystemExit(f"--samplings must be at least 1, got {args.samplings}")
-    predictor = AffordancePredictor.from_checkpoint(args.checkpoint, samplings=args.samplings)
+    # The tokens of an instruction do not depend on the cloud (with the LLM reading the
+    # instruction only): a phrasing asked of many clouds goes through the LLM once.
+    predictor = AffordancePredictor.from_checkpoint(
+        args.checkpoint, samplings=args.samplings, token_cache_size=EVAL_TOKEN_CACHE
+    )
     queries = load_queries(args.queries)
     categories = sorted({c for c, _ in OOD_PAIRS}) if args.split == "ood" else None
     clouds = load_clouds(args.data, args.view, max_clouds=args.max_clouds, categories=categories)
