@@ -277,6 +277,27 @@ class TrainConfig:
             raise ValueError(f"{owner}.max_samples must be >= 0, got {self.max_samples}")
         check_positive(owner, "log_every", self.log_every)
         check_positive(owner, "save_every", self.save_every)
+        self._check_stage_options()
+
+    def _check_stage_options(self) -> None:
+        """The options that belong to one stage, or need another option, set consistently."""
+        s1, s2 = self.stage1, self.stage2
+        if s1.lambda_align > 0:
+            raise ValueError("stage1.lambda_align must be 0: prompt alignment is a stage-2 loss")
+        if s1.fit_prompt_head or s1.fit_fusion or s1.unnamed_fraction:
+            raise ValueError(
+                "stage1.fit_prompt_head, fit_fusion and unnamed_fraction are stage-2 options "
+                "(stage 1 asks for parts by name)"
+            )
+        if s2.fit_fusion:
+            if not (s2.fit_prompt_head and s2.prompt_mean_share > 0):
+                raise ValueError(
+                    "stage2.fit_fusion needs fit_prompt_head and prompt_mean_share > 0: the "
+                    "fusion reaches the prompt through its token aggregation, which the head "
+                    "fit sets"
+                )
+            if not self.use_fusion:
+                raise ValueError("stage2.fit_fusion needs use_fusion: true")
 
     def model_overrides(self) -> dict[str, Any]:
         """The overrides of :func:`voxafford_core.build.preset_config` this run asks for."""

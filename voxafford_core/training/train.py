@@ -366,21 +366,6 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
             return it["points"].numpy(), it["instruction"], it["target"].numpy()
 
     score_text = stage == 2 and sc.lambda_ce > 0
-    if stage == 1 and sc.lambda_align > 0:
-        raise ValueError("stage1.lambda_align must be 0: prompt alignment is a stage-2 loss")
-    if stage == 1 and (sc.fit_prompt_head or sc.fit_fusion or sc.unnamed_fraction):
-        raise ValueError(
-            "stage1.fit_prompt_head, fit_fusion and unnamed_fraction are stage-2 options "
-            "(stage 1 asks for parts by name)"
-        )
-    if stage == 2 and sc.fit_fusion:
-        if not (sc.fit_prompt_head and sc.prompt_mean_share > 0):
-            raise ValueError(
-                "stage2.fit_fusion needs fit_prompt_head and prompt_mean_share > 0: the fusion "
-                "reaches the prompt through its token aggregation, which the head fit sets"
-            )
-        if not cfg.use_fusion:
-            raise ValueError("stage2.fit_fusion needs use_fusion: true")
     teachers = part_prompts = raw_targets = None
     if stage == 2 and (sc.lambda_align > 0 or sc.fit_prompt_head):
         path = sc.prompt_teacher or Path(cfg.output_dir) / "stage1" / PART_PROMPTS_FILE

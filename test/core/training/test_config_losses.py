@@ -124,3 +124,21 @@ def test_step_seeds_differ_per_step_stage_and_rank():
     seeds = {step_seed(0, s, k, r) for s in (1, 2) for k in range(5) for r in (0, 1)}
     assert len(seeds) == 20
     assert step_seed(3, 2, 7, 1) == step_seed(3, 2, 7, 1)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (["stage1.lambda_align=1"], "prompt alignment is a stage-2 loss"),
+        (["stage1.fit_prompt_head=true"], "are stage-2 options"),
+        (["stage1.unnamed_fraction=0.5"], "are stage-2 options"),
+        (["stage2.fit_prompt_head=false"], "fit_fusion needs fit_prompt_head"),
+        (["stage2.prompt_mean_share=0"], "fit_fusion needs fit_prompt_head"),
+        (["use_fusion=false"], "fit_fusion needs use_fusion"),
+    ],
+)
+def test_options_of_the_wrong_stage_are_refused_when_the_config_is_read(overrides, message):
+    # Before any model is built or any step taken, not minutes into a run.
+    with pytest.raises(ValueError, match=message):
+        load_config(CONFIGS / "small.yaml", overrides)
+    load_config(CONFIGS / "small.yaml", ["use_fusion=false", "stage2.fit_fusion=false"])
