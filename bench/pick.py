@@ -41,13 +41,12 @@ from pathlib import Path
 
 import numpy as np
 
+from sim.mesh_objects import real_mesh_targets
 from voxafford_ros.demo import OBJECT_QUERIES, model_params
 from voxafford_ros.supervisor import SimPickSession
 
 QUERIES_FILE = Path(__file__).resolve().parent / "pick_queries.json"
 PAPER = {"mug": 8, "cup": 5, "fruit": 6, "ladle": 5, "pan": 9}
-# Objects a gripper cannot lift off the table (a faucet is fixed to its basin).
-NOT_PICKABLE = frozenset({"faucet"})
 LONG = frozenset({"pan", "ladle"})
 
 
@@ -82,59 +81,6 @@ def draw_query(queries: dict, name: str, handle: bool, turn: int, seed: int) -> 
 
 
 # --- the scenes of each set ------------------------------------------------------------------
-
-
-def real_meshes(names: list[str] | None) -> list[dict]:
-    """The real meshes to run: per mesh its name, category, reset fields and scale note."""
-    from sim.mesh_objects import (
-        MAX_GRASP_WIDTH,
-        MeshObjectSpec,
-        load_mesh_object,
-        narrowest_region_width,
-    )
-
-    entries = []
-    try:
-        from voxafford_core.data.real_meshes import REGIONS_DIR, load_definitions
-
-        definitions = load_definitions(REGIONS_DIR)
-    except (ImportError, FileNotFoundError):
-        definitions = []
-    sources = [(d.path, d.name) for d in definitions if d.category not in NOT_PICKABLE]
-    if not sources:
-        import pybullet_data
-
-        sources = [(Path(pybullet_data.getDataPath()) / "objects" / "mug.obj", "mug_pybullet")]
-    for path, name in sources:
-        if names and name not in names:
-            continue
-        # The single hull is enough to measure it; sim_node decomposes (and caches) it.
-        spec = MeshObjectSpec(str(path), check_gripper=False, decomposition="hull")
-        try:
-            loaded = load_mesh_object(spec)
-        except ValueError as exc:
-            print(f"skipping {name}: {exc}", flush=True)
-            continue
-        width = narrowest_region_width(loaded.surface_points, loaded.surface_region)
-        scale, note = 1.0, ""
-        if width > MAX_GRASP_WIDTH:
-            scale = round(MAX_GRASP_WIDTH / width * 0.97, 3)
-            note = f"scaled x{scale} ({width * 1000:.0f} mm wide region)"
-        query_name = loaded.category or "mug"  # the unlabelled fallback is pybullet's mug
-        entries.append(
-            {
-                "name": name,
-                "query_name": query_name,
-                "handle": loaded.handle,
-                "reset": {"mesh": str(path), "scale": scale, "name": query_name},
-                "note": note,
-            }
-        )
-    if names:
-        unknown = sorted(set(names) - {e["name"] for e in entries})
-        if unknown:
-            raise SystemExit(f"no real mesh called {unknown}; have {[s[1] for s in sources]}")
-    return entries
 
 
 def clutter_for(target: str, seed: int) -> list[str]:
@@ -200,7 +146,10 @@ def main(argv: list[str] | None = None) -> int:
     # What each object of the set is: its name in queries, whether it is taken by a handle,
     # and the reset fields that place it.
     if args.scene_set == "real":
-        targets = real_meshes(args.objects)
+        try:
+            targets = real_mesh_targets(args.objects or None)
+        except ValueError as exc:
+            raise SystemExit(str(exc)) from exc
         if not targets:
             raise SystemExit("no real mesh to run")
     else:

@@ -700,3 +700,53 @@ def load_mesh_object(
         hulls=len(pieces),
         notes=notes,
     )
+
+
+#: Categories of the committed real meshes that a parallel gripper cannot pick (a basin tap).
+NOT_PICKABLE = frozenset({"faucet"})
+
+
+def real_mesh_targets(names: list[str] | None = None) -> list[dict]:
+    """The committed real meshes (``voxafford_core/data/heldout/real``) as pick targets:
+    per mesh its ``name``, ``query_name`` (its category), ``handle`` (whether its region is a
+    handle), ``reset`` (the ``~/reset_scene`` fields that place it) and a ``note`` when it
+    had to be scaled to fit the Panda's stroke. ``names`` picks some by name.
+
+    Raises:
+        ValueError: a name in ``names`` is no committed mesh.
+    """
+    from voxafford_core.data.real_meshes import REGIONS_DIR, load_definitions
+
+    definitions = [d for d in load_definitions(REGIONS_DIR) if d.category not in NOT_PICKABLE]
+    entries = []
+    for d in definitions:
+        if names and d.name not in names:
+            continue
+        # The single hull is enough to measure it; sim_node decomposes (and caches) it.
+        spec = MeshObjectSpec(str(d.path), check_gripper=False, decomposition="hull")
+        try:
+            loaded = load_mesh_object(spec)
+        except ValueError as exc:
+            print(f"skipping {d.name}: {exc}", flush=True)
+            continue
+        width = narrowest_region_width(loaded.surface_points, loaded.surface_region)
+        scale, note = 1.0, ""
+        if width > MAX_GRASP_WIDTH:
+            scale = round(MAX_GRASP_WIDTH / width * 0.97, 3)
+            note = f"scaled x{scale} ({width * 1000:.0f} mm wide region)"
+        query_name = loaded.category or "mug"
+        entries.append(
+            {
+                "name": d.name,
+                "query_name": query_name,
+                "handle": loaded.handle,
+                "reset": {"mesh": str(d.path), "scale": scale, "name": query_name},
+                "note": note,
+            }
+        )
+    if names:
+        unknown = sorted(set(names) - {e["name"] for e in entries})
+        if unknown:
+            known = sorted(d.name for d in definitions)
+            raise ValueError(f"no committed real mesh called {unknown}; the meshes: {known}")
+    return entries

@@ -8,6 +8,7 @@ affordance region (sim_node's ground truth), and writes a picture of the scene w
 predicted mask and the grasp. Logs of every node go to the output folder.
 
     make demo DEMO_ARGS="--object pan --query 'grasp the pan by its handle'"
+    make demo DEMO_ARGS="--mesh mug_pybullet"   # a committed real mesh nobody modelled
 """
 
 from __future__ import annotations
@@ -91,6 +92,12 @@ def pick_with_feedback(session: SimPickSession, query: str, timeout_s: float = 6
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="Closed-loop VoxAfford pick in simulation")
     parser.add_argument("--object", default="mug", choices=sorted(OBJECT_QUERIES))
+    parser.add_argument(
+        "--mesh",
+        default="",
+        help="pick a committed real mesh instead (voxafford_core/data/heldout/real: "
+        "mug_pybullet, mug_libero, pan_frypan, ...), placed at --seed's pose",
+    )
     parser.add_argument("--query", default=None, help="default: a query for the object")
     parser.add_argument("--seed", type=int, default=0, help="object shape and pose")
     parser.add_argument("--checkpoint", default="", help="default: the shipped model")
@@ -102,10 +109,23 @@ def main(argv: list[str] | None = None) -> int:
         help="camera resolution relative to 640x576 (1.0 = the Femto Bolt's)",
     )
     args = parser.parse_args(argv)
-    query = args.query or OBJECT_QUERIES[args.object]
+    mesh = None
+    if args.mesh:
+        from sim.mesh_objects import real_mesh_targets
+
+        try:
+            (mesh,) = real_mesh_targets([args.mesh])
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+        args.object = mesh["query_name"]
+    query = args.query or OBJECT_QUERIES.get(args.object, f"grasp the {args.object}")
     out = Path(args.out).resolve()
     model = model_params(args.checkpoint)
-    print(f"VoxAfford-ROS demo: '{query}' on a simulated {args.object} (seed {args.seed})")
+    what = f"the real mesh {args.mesh}" if mesh else f"a simulated {args.object}"
+    print(f"VoxAfford-ROS demo: '{query}' on {what} (seed {args.seed})")
+    if mesh and mesh["note"]:
+        print(f"  {args.mesh}: {mesh['note']} to fit the Panda's 8 cm stroke")
     print(f"  nodes: sim_node, affordance_node, grasp_node (logs in {out})")
     t_start = time.monotonic()
     try:
@@ -117,6 +137,11 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     try:
         print(f"  nodes up in {time.monotonic() - t_start:.1f} s; waiting for the cameras ...")
+        if mesh is not None:
+            placed = session.reset(seed=args.seed, timeout_s=300.0, **mesh["reset"])
+            if not placed.success:
+                print(f"error: {placed.message}", file=sys.stderr)
+                return 1
         try:  # before the wait: rendering the truth pauses the cameras
             region = session.true_region(query)
         except RuntimeError as exc:
