@@ -79,7 +79,16 @@ def training_steps(work: Path, config: Path, *, ablations: Sequence[str] = ()) -
     """Data generation and the training stages, in order."""
     train, evaluation = work / "data" / "train", work / "data" / "eval"
     s1, s1b = work / "s1", work / "s1b"
-    base = ("--config", str(config), f"data_dir={train}")
+
+    # argparse takes the key=value overrides as one group, after every option.
+    def train_cmd(stage: str, output: Path, *overrides: str) -> tuple[str, ...]:
+        return _module(
+            "voxafford_core.training.train",
+            *("--config", str(config), "--stage", stage, "--output", str(output)),
+            f"data_dir={train}",
+            *overrides,
+        )
+
     steps = [
         Step(
             "data: training shapes",
@@ -102,20 +111,19 @@ def training_steps(work: Path, config: Path, *, ablations: Sequence[str] = ()) -
         Step(
             "stage 0: encoders",
             s1 / "stage0" / "model",
-            _module("voxafford_core.training.train", *base, "--stage", "0", "--output", str(s1)),
+            train_cmd("0", s1),
         ),
         Step(
             "stage 1: part segmentation",
             s1 / "stage1" / "model",
-            _module("voxafford_core.training.train", *base, "--stage", "1", "--output", str(s1)),
+            train_cmd("1", s1),
         ),
         Step(
             "stage 1 continued at half the rate",
             s1b / "stage1" / "model",
-            _module(
-                "voxafford_core.training.train",
-                *base,
-                *("--stage", "1", "--output", str(s1b)),
+            train_cmd(
+                "1",
+                s1b,
                 f"init_from={s1 / 'stage1' / 'model'}",
                 f"stage1.prompt_teacher={s1 / 'stage1' / 'part_prompts.safetensors'}",
                 "stage1.lr=0.0005",
@@ -124,7 +132,7 @@ def training_steps(work: Path, config: Path, *, ablations: Sequence[str] = ()) -
         Step(
             "stage 2: affordance instructions",
             s1b / "stage2" / "model",
-            _module("voxafford_core.training.train", *base, "--stage", "2", "--output", str(s1b)),
+            train_cmd("2", s1b),
         ),
     ]
     for name in ablations:
@@ -133,10 +141,9 @@ def training_steps(work: Path, config: Path, *, ablations: Sequence[str] = ()) -
             Step(
                 f"ablation {name}: stage 2 {what}",
                 work / ablation_model(name),
-                _module(
-                    "voxafford_core.training.train",
-                    *base,
-                    *("--stage", "2", "--output", str(work / name)),
+                train_cmd(
+                    "2",
+                    work / name,
                     *overrides,
                     f"init_from={s1b / 'stage1' / 'model'}",
                     f"stage2.prompt_teacher={s1b / 'stage1' / 'part_prompts.safetensors'}",
