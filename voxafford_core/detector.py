@@ -270,6 +270,16 @@ class Detection:
         return int(self.mask.sum())
 
     @property
+    def obstacles(self) -> np.ndarray:
+        """``(M, 3)`` float32: the points of every other object on the table (base frame),
+        which a grasp of the target must not touch; empty when it stands alone."""
+        result = self.perception
+        if result is None or result.object_index < 0:
+            return np.zeros((0, 3), np.float32)
+        others = [c for i, c in enumerate(result.clusters) if i != result.object_index]
+        return np.concatenate(others).astype(np.float32) if others else np.zeros((0, 3), np.float32)
+
+    @property
     def masked_centroid(self) -> np.ndarray:
         """``(3,)`` centroid of the masked points; zeros when nothing is masked."""
         if not self.mask.any():

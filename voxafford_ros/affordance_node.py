@@ -340,6 +340,7 @@ class AffordanceNode(Node):
         tick = time.perf_counter()
         if detection.success:
             response.cloud = self._affordance_cloud(detection)
+            response.obstacles = create_cloud(detection.obstacles, **self._header_kwargs())
         response.success = detection.success
         response.message = detection.message
         if detection.warnings:

@@ -366,17 +366,24 @@ class GraspNode(Node):
                     f"no answer from {cfg.detect_service} in {cfg.detect_timeout_s:.0f} s"
                 )
         reply = future.result()
-        return DetectedMask(reply.success, reply.message, int(reply.num_masked), reply.cloud)
+        return DetectedMask(
+            reply.success, reply.message, int(reply.num_masked), (reply.cloud, reply.obstacles)
+        )
 
     def _current_q(self, timeout_s: float = 5.0) -> np.ndarray | None:
         if not self.arm.wait_for_state(timeout_s):
             return None
         return self.arm.joint_positions()
 
-    def plan_from_cloud(self, cloud: PointCloud2) -> GraspPlan:
-        """Plan a grasp on an affordance cloud (fields x, y, z, mask) from the current state.
+    def plan_from_cloud(
+        self, cloud: PointCloud2 | tuple[PointCloud2, PointCloud2 | None]
+    ) -> GraspPlan:
+        """Plan a grasp on an affordance cloud (fields x, y, z, mask) from the current state,
+        clear of the obstacles when ``cloud`` is ``(affordance cloud, obstacle cloud)``.
         Raises ``ValueError`` for a malformed cloud (see :meth:`affordance_arrays`)."""
+        cloud, obstacle_cloud = cloud if isinstance(cloud, tuple) else (cloud, None)
         points, mask, scores = self.affordance_arrays(cloud)
+        obstacles = self.obstacle_points(obstacle_cloud)
         q = self._current_q()
         if q is None:
             return GraspPlan(
@@ -384,8 +391,26 @@ class GraspNode(Node):
             )
         with self._plan_lock:
             if scores is not None:
-                return self.planner.plan_scored(points, mask, scores, q)
-            return self.planner.plan(points, mask, q)
+                return self.planner.plan_scored(points, mask, scores, q, obstacles)
+            return self.planner.plan(points, mask, q, obstacles)
+
+    def obstacle_points(self, cloud: PointCloud2 | None) -> np.ndarray | None:
+        """An obstacle cloud's finite points ``(M, 3)``, None when it has none. Raises
+        ``ValueError`` for one in another frame or with too many points."""
+        if cloud is None or int(cloud.width) * int(cloud.height) == 0:
+            return None
+        frame = cloud.header.frame_id
+        if frame and frame.lstrip("/") != self.config.base_frame:
+            raise ValueError(
+                f"the obstacle cloud is in frame {frame!r}; grasp_node plans in "
+                f"{self.config.base_frame!r}"
+            )
+        n = int(cloud.width) * int(cloud.height)
+        if n > self.config.max_cloud_points:
+            raise ValueError(f"the obstacle cloud has {n} points, more than max_cloud_points")
+        points = cloud_to_xyz(cloud, copy=True).astype(np.float64)
+        points = points[np.isfinite(points).all(axis=1)]
+        return points if len(points) else None
 
     def _plan_lift(self, q: np.ndarray):
         with self._plan_lock:
@@ -534,10 +559,13 @@ class GraspNode(Node):
             if not detection.success:
                 response.message = f"detection failed: {detection.message}"
                 return
-            cloud = detection.cloud
+            cloud, obstacle_cloud = detection.cloud
+        else:
+            obstacle_cloud = None
         t0 = time.perf_counter()
         try:
             points, mask, scores = self.affordance_arrays(cloud)
+            obstacles = self.obstacle_points(obstacle_cloud)
         except ValueError as exc:
             response.message = f"cannot plan on that affordance cloud: {exc}"
             return
@@ -550,7 +578,7 @@ class GraspNode(Node):
                 "checked from the ready pose"
             )
         with self._plan_lock:
-            ranking = self.planner.rank(points, mask, q, count, scores)
+            ranking = self.planner.rank(points, mask, q, count, scores, obstacles)
         timings["plan"] = (time.perf_counter() - t0) * 1e3
         self._fill_ranking(ranking, response)
         response.message += note

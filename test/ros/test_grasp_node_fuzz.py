@@ -28,7 +28,7 @@ from sensor_msgs.msg import JointState, PointCloud2, PointField
 from std_msgs.msg import String
 
 from msg_adapters.joints import arrays_to_joint_state
-from msg_adapters.point_cloud2 import create_cloud
+from msg_adapters.point_cloud2 import cloud_to_xyz, create_cloud
 from voxafford_core.grasping.ik import PANDA_READY_Q
 from voxafford_core.robot import PANDA_FINGER_JOINT_NAMES, PANDA_JOINT_NAMES
 from voxafford_interfaces.action import Pick as PickAction
@@ -446,4 +446,33 @@ def test_a_failed_pick_after_a_good_one_is_reported(rig, monkeypatch) -> None:
     reports = [rig.node.run_pick("grasp the box") for _ in range(3)]
     assert [r.success for r in reports] == [True, False, True]
     assert [r.message for r in reports] == ["lifted", "nothing in the gripper", "lifted"]
+    rig.alive()
+
+
+def test_the_detection_obstacles_keep_the_hand_off_other_objects(rig) -> None:
+    def plan(obstacles: PointCloud2 | None) -> PlanGrasps.Response:
+        fields = {} if obstacles is None else {"obstacles": obstacles}
+        rig.detections.append(
+            DetectAffordance.Response(
+                success=True, message="ok", cloud=box_cloud(), num_masked=10, **fields
+            )
+        )
+        return rig.plan_grasps(query="grasp the box", count=100)
+
+    alone = plan(None)
+    assert alone.success, alone.message
+    # A shell of points 3 mm around the box and above it: no hand fits in, so nothing is left.
+    shell = cloud_to_xyz(box_cloud()).astype(np.float64)
+    shell = np.concatenate(
+        [
+            shell + d
+            for d in ([0.003, 0, 0], [-0.003, 0, 0], [0, 0.003, 0], [0, -0.003, 0], [0, 0, 0.003])
+        ]
+    )
+    outside = np.abs(shell - [0.5, 0.0, 0.04]) > [0.0205, 0.0205, 0.0405]
+    shell = shell[outside.any(axis=1)]
+    boxed = plan(create_cloud(shell.astype(np.float32), frame_id="panda_link0"))
+    assert not boxed.success and "touching another object" in boxed.message, boxed.message
+    bad = plan(create_cloud(cloud_to_xyz(box_cloud()), frame_id="camera_1"))
+    assert not bad.success and "obstacle cloud is in frame 'camera_1'" in bad.message
     rig.alive()

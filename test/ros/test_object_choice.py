@@ -138,6 +138,11 @@ def test_the_named_object_is_the_target(rig, query: str, object_name: str, xy) -
     assert "3 cameras fused" in reply.message
     ms = _check_timings(reply)
     assert {"choose_object", "set_scene", "query", "publish", "reply"} <= set(ms)
+    # The other three objects come back as obstacles, none of them near the target.
+    obstacles = cloud_to_xyz(reply.obstacles)
+    assert reply.obstacles.header.frame_id == reply.cloud.header.frame_id
+    assert len(obstacles) > 100
+    assert np.linalg.norm(obstacles[:, :2] - xy, axis=1).min() > 0.03
 
 
 def test_a_name_no_cluster_matches(rig) -> None:

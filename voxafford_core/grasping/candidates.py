@@ -186,14 +186,17 @@ class CandidateStats:
     not_antipodal: int = 0
     off_mask: int = 0
     in_collision: int = 0
+    touching_others: int = 0
     below_table: int = 0
 
     def summary(self) -> str:
+        others = f"{self.touching_others} touching another object, " if self.touching_others else ""
         return (
             f"{self.evaluated} poses tried: {self.too_few_points} with too few points between the "
             f"fingers, {self.too_wide} wider than the stroke, {self.not_antipodal} not antipodal, "
             f"{self.off_mask} touching outside the mask, "
-            f"{self.in_collision} colliding with the cloud, {self.below_table} hitting the table"
+            f"{self.in_collision} colliding with the cloud, {others}"
+            f"{self.below_table} hitting the table"
         )
 
 
@@ -283,6 +286,7 @@ def generate_candidates(
     mask: np.ndarray,
     config: CandidateConfig | None = None,
     normals: np.ndarray | None = None,
+    obstacles: np.ndarray | None = None,
 ) -> tuple[list[GraspCandidate], CandidateStats]:
     """Ranked grasp candidates on ``points[mask]``.
 
@@ -291,6 +295,9 @@ def generate_candidates(
             is an obstacle for the hand and gives the object's centroid).
         mask: ``(N,)`` bool, the affordance region to grasp.
         normals: optional ``(N, 3)`` normals; estimated by PCA when None.
+        obstacles: optional ``(M, 3)`` points of other objects (base frame): none may lie in
+            the hand, swept along the approach, nor between the fingers (that would grasp
+            them too); they never count as contacts.
 
     Returns:
         Candidates best first (at most ``config.max_candidates``) and rejection statistics.
@@ -314,6 +321,12 @@ def generate_candidates(
         points, mask, normals = voxel_downsample(points, mask, cfg.voxel_size, normals)
     if normals is None:
         normals = estimate_normals(points, cfg.normal_radius, cfg.normal_max_nn)
+    others = np.zeros((0, 3))
+    if obstacles is not None and len(obstacles):
+        others = np.asarray(obstacles, dtype=np.float64).reshape(-1, 3)
+        others = others[np.all(np.isfinite(others), axis=1)]
+        if cfg.voxel_size > 0 and len(others):
+            others = voxel_downsample(others, np.zeros(len(others), bool), cfg.voxel_size)[0]
     rng = np.random.default_rng(cfg.seed)
     region = points[mask]
     mask_centroid = region.mean(axis=0)
@@ -350,6 +363,7 @@ def generate_candidates(
         rots = rots_all[keep]
         near = np.linalg.norm(points - c0, axis=1) <= radius
         p_near = (points[near] - c0).astype(np.float32)
+        o_near = (others[np.linalg.norm(others - c0, axis=1) <= radius] - c0).astype(np.float32)
         n_near, m_near = normals[near].astype(np.float32), mask[near]
         r32 = rots.astype(np.float32)
         x = p_near @ r32[:, :, 0].T  # (n, R) coordinates in the TCP axes
@@ -420,6 +434,13 @@ def generate_candidates(
             hits = (in_finger | in_palm).sum(axis=1)
             free = hits <= cfg.max_collision_points
             stats.in_collision += int((~free).sum())
+            if len(o_near):
+                hits = hits + _obstacle_hits(
+                    o_near, rots[rows], depth, shift[keep_k], g, finger_hi, palm_lo, palm_hi
+                )
+                clear = hits <= cfg.max_collision_points
+                stats.touching_others += int((free & ~clear).sum())
+                free = clear
             rots_k = rots[rows]
             centre = c0 + depth * rots_k[:, :, 2] + shift[keep_k, None] * rots_k[:, :, 1]
             low = centre[:, 2] + _box_min_z(rots_k, hand_lo, hand_hi)
@@ -450,6 +471,30 @@ def generate_candidates(
                 )
     found.sort(key=lambda cand: -cand.score)
     return _deduplicate(found, cfg.max_candidates), stats
+
+
+def _obstacle_hits(
+    obstacles: np.ndarray,
+    rots: np.ndarray,
+    depth: float,
+    shift: np.ndarray,
+    g: GripperGeometryConfig,
+    finger_hi: np.ndarray,
+    palm_lo: np.ndarray,
+    palm_hi: np.ndarray,
+) -> np.ndarray:
+    """Per candidate ``(C,)``, how many ``obstacles (M, 3)`` (relative to the centre point)
+    lie in its hand boxes or between its open fingers. Candidate ``c`` has rotation
+    ``rots[c]``, its TCP ``depth`` along the approach and ``shift[c]`` along the closing axis."""
+    r32 = rots.astype(np.float32)
+    x = np.einsum("md,cd->cm", obstacles, r32[:, :, 0])
+    y = np.einsum("md,cd->cm", obstacles, r32[:, :, 1]) - shift[:, None].astype(np.float32)
+    z = np.einsum("md,cd->cm", obstacles, r32[:, :, 2]) - np.float32(depth)
+    ax, ay = np.abs(x), np.abs(y)
+    # The fingers' whole span along the closing axis (both fingers and the gap), swept back.
+    in_hand = (ax <= finger_hi[0]) & (ay <= finger_hi[1]) & (z >= palm_lo[2]) & (z <= finger_hi[2])
+    in_palm = (ax <= palm_hi[0]) & (ay <= palm_hi[1]) & (z >= palm_lo[2]) & (z <= palm_hi[2])
+    return (in_hand | in_palm).sum(axis=1)
 
 
 def _deduplicate(cands: list[GraspCandidate], limit: int) -> list[GraspCandidate]:

@@ -166,13 +166,21 @@ class GraspPlanner:
             start_tolerance_rad=slow.start_tolerance_rad,
         )
 
-    def plan(self, points: np.ndarray, mask: np.ndarray, current_q: np.ndarray) -> GraspPlan:
+    def plan(
+        self,
+        points: np.ndarray,
+        mask: np.ndarray,
+        current_q: np.ndarray,
+        obstacles: np.ndarray | None = None,
+    ) -> GraspPlan:
         """Plan a grasp.
 
         Args:
             points: ``(N, 3)`` object cloud in the base frame ``panda_link0``.
             mask: ``(N,)`` bool affordance mask (the region to grasp).
             current_q: ``(7,)`` current arm joint positions (rad).
+            obstacles: ``(M, 3)`` points of the other objects on the table, which the hand
+                must not touch (None: the object is alone).
         """
         cfg = self.config
         timings: dict[str, float] = {}
@@ -185,7 +193,7 @@ class GraspPlanner:
                 False, "no grasp found: the affordance mask is empty", stage="candidates"
             )
         t0 = time.perf_counter()
-        cands, stats = generate_candidates(points, mask, cfg.candidates)
+        cands, stats = generate_candidates(points, mask, cfg.candidates, obstacles=obstacles)
         timings["candidates"] = time.perf_counter() - t0
         if not cands:
             return GraspPlan(
@@ -224,7 +232,12 @@ class GraspPlanner:
         )
 
     def plan_scored(
-        self, points: np.ndarray, mask: np.ndarray, scores: np.ndarray, current_q: np.ndarray
+        self,
+        points: np.ndarray,
+        mask: np.ndarray,
+        scores: np.ndarray,
+        current_q: np.ndarray,
+        obstacles: np.ndarray | None = None,
     ) -> GraspPlan:
         """:meth:`plan` on ``mask``; when that finds no grasp candidate, again on the wider
         regions ``mask | (scores >= t)`` for each ``t`` of ``fallback_thresholds`` that adds
@@ -235,7 +248,7 @@ class GraspPlanner:
         scores = np.asarray(scores, dtype=float).reshape(-1)
         if scores.shape != mask.shape:
             raise ValueError(f"scores has {scores.shape[0]} entries for {mask.shape[0]} points")
-        plan = self.plan(points, mask, current_q)
+        plan = self.plan(points, mask, current_q, obstacles)
         if plan.success or plan.stage != "candidates" or not self.config.fallback_thresholds:
             return plan
         tried = []
@@ -246,7 +259,7 @@ class GraspPlanner:
                 continue
             region = wider
             tried.append(f"{int(region.sum())} points at score >= {t:g}")
-            retry = self.plan(points, region, current_q)
+            retry = self.plan(points, region, current_q, obstacles)
             if retry.success or retry.stage != "candidates":
                 retry.region = (
                     f"on the {int(region.sum())} points scoring >= {t:g}: the "
@@ -265,6 +278,7 @@ class GraspPlanner:
         current_q: np.ndarray,
         count: int,
         scores: np.ndarray | None = None,
+        obstacles: np.ndarray | None = None,
     ) -> GraspRanking:
         """The ``count`` best grasp candidates on ``mask``, each checked with IK and the joint
         limits from ``current_q (7,)`` as :meth:`plan` would check it, none executed.
@@ -288,7 +302,7 @@ class GraspPlanner:
         if int(mask.sum()) == 0 and scores is None:
             return GraspRanking([], "no grasp found: the affordance mask is empty")
         t0 = time.perf_counter()
-        cands, stats = generate_candidates(points, mask, cfg.candidates)
+        cands, stats = generate_candidates(points, mask, cfg.candidates, obstacles=obstacles)
         region, note = mask, ""
         if not cands and scores is not None:
             for t in sorted(cfg.fallback_thresholds, reverse=True):
@@ -296,7 +310,9 @@ class GraspPlanner:
                 if wider.sum() == region.sum():
                     continue
                 region = wider
-                cands, stats = generate_candidates(points, region, cfg.candidates)
+                cands, stats = generate_candidates(
+                    points, region, cfg.candidates, obstacles=obstacles
+                )
                 if cands:
                     note = (
                         f"on the {int(region.sum())} points scoring >= {t:g}: the "

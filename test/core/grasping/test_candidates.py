@@ -52,3 +52,33 @@ def test_empty_mask_gives_nothing():
     pts = box_cloud([0.45, -0.0075, 0.04], [0.60, 0.0075, 0.05])
     cands, stats = generate_candidates(pts, np.zeros(len(pts), bool))
     assert cands == [] and stats.evaluated == 0
+
+
+def _hand_points(cand, g, step=0.004):
+    """Points of the hand boxes of a candidate (fingers, gap and palm), base frame."""
+    half = g.max_width / 2 + g.finger_thickness
+    xs = np.arange(-g.finger_width / 2, g.finger_width / 2 + 1e-9, step)
+    ys = np.arange(-half, half + 1e-9, step)
+    zs = np.arange(g.palm_z, g.finger_tip_z + 1e-9, step)
+    local = np.stack(np.meshgrid(xs, ys, zs, indexing="ij"), -1).reshape(-1, 3)
+    return local @ cand.pose[:3, :3].T + cand.pose[:3, 3]
+
+
+def test_no_grasp_touches_another_object():
+    # The bar of the first test with a 1.5 cm cube 3 cm to one side of its middle.
+    bar = box_cloud([0.45, -0.0075, 0.04], [0.60, 0.0075, 0.05])
+    cube = box_cloud([0.515, 0.03, 0.035], [0.53, 0.045, 0.05], seed=1)
+    cfg = CandidateConfig(seed=1)
+    alone, _ = generate_candidates(bar, np.ones(len(bar), bool), cfg)
+    beside, stats = generate_candidates(bar, np.ones(len(bar), bool), cfg, obstacles=cube)
+    assert alone and beside, stats.summary()
+    assert stats.touching_others > 0 and "touching another object" in stats.summary()
+    g = cfg.gripper
+    lo, hi = cube.min(axis=0), cube.max(axis=0)
+
+    def hits_cube(cand) -> bool:
+        pts = _hand_points(cand, g)
+        return bool(np.any(np.all((pts >= lo) & (pts <= hi), axis=1)))
+
+    assert any(hits_cube(c) for c in alone)  # without it, some grasps go through the cube
+    assert not any(hits_cube(c) for c in beside)  # fingers, the gap between them, palm
