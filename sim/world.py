@@ -471,15 +471,19 @@ class SimWorld:
 
     def object_cloud(self, noise: bool = True, obj: ObjectBody | None = None) -> np.ndarray:
         """The object's points ``(M, 3)`` from all cameras (segmentation), base frame."""
-        obj = self._require_object(obj)
-        clouds = []
+        return self.object_clouds([self._require_object(obj)], noise)[0]
+
+    def object_clouds(self, objs: list[ObjectBody], noise: bool = True) -> list[np.ndarray]:
+        """Each object's points ``(M_i, 3)`` from all cameras, base frame: one rendering."""
+        objs = [self._require_object(o) for o in objs]
+        clouds: list[list[np.ndarray]] = [[] for _ in objs]
         for frame in self.cameras.render_all(noise):
-            sel = (frame.seg.reshape(-1) == obj.body_id) & np.all(
-                np.isfinite(frame.points_camera), axis=1
-            )
-            pts = frame.points_camera[sel].astype(np.float64)
-            clouds.append(pts @ frame.T_base_camera[:3, :3].T + frame.T_base_camera[:3, 3])
-        return np.vstack(clouds) if clouds else np.zeros((0, 3))
+            seg = frame.seg.reshape(-1)
+            finite = np.all(np.isfinite(frame.points_camera), axis=1)
+            for out, obj in zip(clouds, objs):
+                pts = frame.points_camera[(seg == obj.body_id) & finite].astype(np.float64)
+                out.append(pts @ frame.T_base_camera[:3, :3].T + frame.T_base_camera[:3, 3])
+        return [np.vstack(c) if c else np.zeros((0, 3)) for c in clouds]
 
 
 def _words(text: str) -> str:

@@ -438,7 +438,8 @@ class SimNode(Node):
 
     def _on_ground_truth_affordance(self, request, response):
         """The object's points as the cameras see them, with the true affordance region as the
-        mask: a stand-in for affordance_node that isolates the robot side from the model."""
+        mask, and the other objects' as obstacles: a stand-in for affordance_node that isolates
+        the robot side from the model."""
 
         def run():
             world = self.world
@@ -449,11 +450,13 @@ class SimNode(Node):
                     names = [o.name for o in world.objects]
                     raise ValueError(f"no object {request.object_name!r} in the scene {names}")
             obj = obj or world.find_object(request.query) or world.object
-            points = world.object_cloud(obj=obj)
-            return points, world.affordance_mask(points, obj=obj)
+            others = [o for o in world.objects if o is not obj]
+            points, *around = world.object_clouds([obj, *others])
+            obstacles = np.concatenate(around) if around else np.zeros((0, 3), np.float32)
+            return points, world.affordance_mask(points, obj=obj), obstacles
 
         try:
-            points, mask = self._call(run)
+            points, mask, obstacles = self._call(run)
         except Exception as exc:
             response.success, response.message = False, f"ground truth failed: {exc}"
             return response
@@ -468,6 +471,9 @@ class SimNode(Node):
             fields={"affordance": mask.astype(np.float32), "mask": mask.astype(np.uint8)},
             frame_id="panda_link0",
             stamp=self.get_clock().now().to_msg(),
+        )
+        response.obstacles = create_cloud(
+            obstacles.astype(np.float32), frame_id="panda_link0", stamp=response.cloud.header.stamp
         )
         return response
 

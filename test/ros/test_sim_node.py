@@ -198,6 +198,10 @@ def test_reset_scene_with_a_mesh_and_clutter(sim, tmp_path, wait_until) -> None:
     assert 0 < jug.num_masked < 0.5 * len(jug_xyz)  # the tab only
     assert fruit.num_masked > 0.9 * len(fruit_xyz)  # a fruit anywhere
     assert np.linalg.norm(jug_xyz.mean(axis=0) - fruit_xyz.mean(axis=0)) > 0.04
+    # Each one's obstacles are the other one, as the cameras see it.
+    jug_obstacles = cloud_to_xyz(jug.obstacles, copy=True)
+    assert len(jug_obstacles) > 0.8 * len(fruit_xyz)
+    assert np.linalg.norm(jug_obstacles.mean(axis=0) - fruit_xyz.mean(axis=0)) < 0.01
     missing = call(truth_client, DetectAffordance.Request(query="x", object_name="teapot"))
     assert not missing.success and "no object 'teapot'" in missing.message
     bad = call(reset, ResetScene.Request(mesh=str(tmp_path / "none.obj")))
