@@ -36,9 +36,10 @@ __all__ = [
     "unname_object",
 ]
 
-INSTRUCTION_STYLES = ("templates", "natural")
-"""How training instructions are phrased: ``templates`` (:func:`make_instruction`) or
-``natural`` (:func:`voxafford_core.data.grammar.make_natural_instruction`)."""
+INSTRUCTION_STYLES = ("templates", "natural", "mixed")
+"""How training instructions are phrased: ``templates`` (:func:`make_instruction`),
+``natural`` (:func:`voxafford_core.data.grammar.make_natural_instruction`) or ``mixed`` (each
+instruction one or the other, even odds)."""
 
 ANSWER_TOKEN = "[SEG]"
 """The placeholder the answer ends with; the model replaces it with its mask tokens."""
@@ -170,6 +171,8 @@ def training_instruction(
 ) -> str:
     """A training instruction for ``affordance`` on a ``category`` object in ``style``
     (:data:`INSTRUCTION_STYLES`), drawn with ``rng``."""
+    if style == "mixed":
+        style = "templates" if rng.random() < 0.5 else "natural"
     if style == "templates":
         return make_instruction(category, affordance, rng)
     if style == "natural":

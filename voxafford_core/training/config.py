@@ -228,7 +228,7 @@ class TrainConfig:
         "open-set names) or 'natural' (voxafford_core.data.grammar: commands, questions and "
         "indirect requests as people type them, with and without the object's and the part's "
         "name, no open-set name; it leaves objects unnamed itself, so stage2.unnamed_fraction "
-        "must be 0)",
+        "must be 0) or 'mixed' (each instruction one of the two, even odds; the same rule)",
     )
     hold_out_ood: bool = param(
         False,
@@ -256,11 +256,11 @@ class TrainConfig:
         check_choice(owner, "mixed_precision", self.mixed_precision, ("no", "bf16"))
         check_choice(owner, "llm_input", self.llm_input, LLM_INPUTS)
         check_choice(owner, "instructions", self.instructions, INSTRUCTION_STYLES)
-        if self.instructions == "natural" and self.stage2.unnamed_fraction > 0:
+        if self.instructions != "templates" and self.stage2.unnamed_fraction > 0:
             raise ValueError(
-                f"{owner}.instructions 'natural' leaves objects unnamed itself (a share of its "
-                "instructions say 'it', 'this thing'); set stage2.unnamed_fraction to 0, got "
-                f"{self.stage2.unnamed_fraction}"
+                f"{owner}.instructions {self.instructions!r} leaves objects unnamed itself (a "
+                "share of its instructions say 'it', 'this thing'); set "
+                f"stage2.unnamed_fraction to 0, got {self.stage2.unnamed_fraction}"
             )
         check_range(owner, "gate_bias_init", self.gate_bias_init, -20.0, 20.0)
         if self.llm_max_layers < 0:

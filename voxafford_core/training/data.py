@@ -128,7 +128,10 @@ class StyledAffordanceDataset(AffordanceDataset):
         if self.style == "templates" or (self.config.keep_instructions and s.instruction):
             return super().instruction(index)
         rng = np.random.default_rng([self.config.seed, index])
-        return as_instruction(training_instruction(s.category, s.affordance, rng, self.style))
+        if self.style == "mixed" and rng.random() < 0.5:
+            return super().instruction(index)  # the templates, as that style draws them
+        style = "natural" if self.style == "mixed" else self.style
+        return as_instruction(training_instruction(s.category, s.affordance, rng, style))
 
 
 def stage2_dataset(
@@ -141,7 +144,8 @@ def stage2_dataset(
 ) -> StyledAffordanceDataset:
     """Closed-vocabulary affordance training items (canonical names only).
 
-    ``instructions``: ``"templates"`` or ``"natural"`` (see :func:`training_instruction`).
+    ``instructions``: ``"templates"``, ``"natural"`` or ``"mixed"`` (see
+    :func:`training_instruction`).
     ``hold_out``: (category, affordance) pairs left out of the items, e.g.
     :data:`~voxafford_core.data.affordances.OOD_PAIRS`.
     """

@@ -188,6 +188,34 @@ def evaluation_steps(work: Path, model: Path, name: str) -> list[Step]:
     return steps
 
 
+def check_recipe(work: Path, config: Path) -> None:
+    """Record ``config``'s training configuration in ``WORK/recipe.json`` on the first run, and
+    refuse a later run with another one: finished steps of one recipe must not stand in for
+    another's.
+
+    Raises:
+        SystemExit: ``work`` holds the outputs of another configuration.
+    """
+    from voxafford_core.config import to_dict
+    from voxafford_core.training.config import load_config
+
+    recipe = json.loads(json.dumps(to_dict(load_config(config))))  # tuples as JSON lists
+    recipe.pop("data_dir", None)
+    recipe.pop("output_dir", None)
+    path = work / "recipe.json"
+    if path.exists():
+        before = json.loads(path.read_text())
+        changed = sorted(k for k in set(before) | set(recipe) if before.get(k) != recipe.get(k))
+        if changed:
+            raise SystemExit(
+                f"{work} holds a run of another configuration (differs in {changed}); give "
+                "this one its own --work directory"
+            )
+        return
+    work.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(recipe, indent=2) + "\n")
+
+
 def run_steps(steps: Sequence[Step], timings_path: Path) -> None:
     """Run each step whose output is missing; add its wall time to ``timings_path``."""
     timings = json.loads(timings_path.read_text()) if timings_path.exists() else {}
@@ -305,6 +333,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parser.parse_args(argv)
     work = Path(args.work).resolve()
     timings = work / "timings.json"
+    check_recipe(work, Path(args.config))
     run_steps(training_steps(work, Path(args.config), ablations=args.ablations), timings)
     names = ["model", *args.ablations]
     steps = evaluation_steps(work, work / MODEL, "model")

@@ -202,3 +202,17 @@ def test_no_training_phrase_contains_a_pick_benchmark_query(table) -> None:
     )
     assert len(asked) >= 50
     assert find_in_inventory(asked, table) == {}
+
+
+def test_mixed_style_draws_templates_and_natural_requests_at_even_odds() -> None:
+    from voxafford_core.data.instructions import TEMPLATES
+
+    stems = [t.split("{")[0] for t in TEMPLATES]
+    texts = [
+        training_instruction("mug", "grasp", np.random.default_rng([3, i]), "mixed")
+        for i in range(400)
+    ]
+    templated = sum(any(t.lower().startswith(s.lower()) for s in stems if s) for t in texts)
+    assert 0.3 * len(texts) < templated < 0.7 * len(texts), templated
+    again = training_instruction("mug", "grasp", np.random.default_rng([3, 5]), "mixed")
+    assert again == texts[5]

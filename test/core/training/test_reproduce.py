@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from voxafford_core.training import reproduce
+from voxafford_core.training.config import load_config
 
 
 def _arg(step: reproduce.Step, flag: str) -> str:
@@ -60,6 +61,43 @@ def test_recipe_continues_stage_1_then_runs_stage_2_and_the_ablation_from_the_sa
         k.startswith("ablation") for k in
         (s.name for s in reproduce.training_steps(tmp_path, reproduce.CONFIG))
     )  # fmt: skip
+
+
+def test_every_training_step_parses_as_train_reads_it(tmp_path):
+    from voxafford_core.training.train import _parse
+
+    steps = reproduce.training_steps(
+        tmp_path, reproduce.CONFIG, ablations=list(reproduce.ABLATIONS)
+    )
+    for step in steps:
+        if "voxafford_core.training.train" not in step.argv:
+            continue
+        cfg, stages = _parse(list(step.argv[3:]))
+        assert Path(cfg.output_dir).parent == tmp_path, step.name
+        assert cfg.data_dir == str(tmp_path / "data" / "train")
+        assert stages == [int(_arg(step, "--stage"))]
+        if step.name.startswith("stage 1 continued"):
+            assert cfg.stage1.lr == 0.0005 and cfg.init_from.endswith("s1/stage1/model")
+        if step.name.startswith("ablation lora"):
+            assert "lora" not in cfg.stage2.frozen_groups
+        if step.name.startswith("ablation no_fusion"):
+            assert not cfg.use_fusion and not cfg.stage2.fit_fusion
+
+
+def test_the_natural_recipe_differs_from_the_shipped_one_in_stage_2_only():
+    shipped = load_config(reproduce.CONFIG)
+    natural = load_config(reproduce.CONFIG.parent / "small_natural.yaml")
+    assert shipped.instructions == "templates" and not shipped.hold_out_ood
+    assert natural.instructions == "natural" and natural.hold_out_ood
+    assert natural.stage1 == shipped.stage1 and natural.stage0 == shipped.stage0
+    assert natural.stage2.steps == shipped.stage2.steps and natural.stage2.lr == shipped.stage2.lr
+
+
+def test_a_work_directory_keeps_to_its_recipe(tmp_path):
+    reproduce.check_recipe(tmp_path, reproduce.CONFIG)
+    reproduce.check_recipe(tmp_path, reproduce.CONFIG)  # the same again: fine
+    with pytest.raises(SystemExit, match=r"another configuration \(differs in \['hold_out_ood'"):
+        reproduce.check_recipe(tmp_path, reproduce.CONFIG.parent / "small_natural.yaml")
 
 
 def _writer(path: Path, code: int = 0) -> tuple[str, ...]:
