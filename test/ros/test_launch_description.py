@@ -294,6 +294,21 @@ def test_real_nodes_read_the_parameter_files(tmp_path, system_name: str, node_na
 
 
 @pytest.mark.slow
+def _children(pid: int) -> list[int]:
+    """The process ids whose parent is ``pid`` (each node the supervisor started leads a
+    session of its own)."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(entry.name))
+    return out
+
+
 def test_supervisor_launches_a_system_and_stops_it(ros_context, spin_until, tmp_path) -> None:
     """``python -m voxafford_ros.supervisor affordance NAME:=VALUE``, the venv's ``ros2
     launch``: the node gets the files' values and the arguments', and Ctrl-C stops it."""
@@ -324,9 +339,18 @@ def test_supervisor_launches_a_system_and_stops_it(ros_context, spin_until, tmp_
         got = [Parameter.from_parameter_msg(_msg(n, v)).value for n, v in replies]
     finally:
         os.killpg(proc.pid, signal.SIGINT)
-        out, _ = proc.communicate(timeout=60)
-        executor.shutdown()
-        client_node.destroy_node()
+        try:
+            out, _ = proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            # Leave nothing behind for the next tests to meet on this ROS domain.
+            for child in _children(proc.pid):
+                os.killpg(child, signal.SIGKILL)
+            os.killpg(proc.pid, signal.SIGKILL)
+            out, _ = proc.communicate()
+            pytest.fail(f"the supervisor did not stop within 60 s of Ctrl-C:\n{out[-3000:]}")
+        finally:
+            executor.shutdown()
+            client_node.destroy_node()
     files = section(ROOT / "config" / "affordance.yaml", "affordance_node")
     assert got[:2] == ["tiny", calibration]
     assert got[2] == files["perception.max_cloud_age_s"]
