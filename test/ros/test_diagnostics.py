@@ -67,8 +67,14 @@ def test_cameras_report_rate_and_age(rig) -> None:
     names = [_name(rig, f"camera {t}") for t in rig.topics]
 
     def all_ok(msg: DiagnosticArray) -> bool:
+        # OK, and enough clouds for a rate (a loaded machine may report after the first one).
         statuses = _statuses(msg)
-        return all(n in statuses and statuses[n].level == DiagnosticStatus.OK for n in names)
+        return all(
+            n in statuses
+            and statuses[n].level == DiagnosticStatus.OK
+            and int(_values(statuses[n])["received"]) >= 3
+            for n in names
+        )
 
     statuses = _statuses(_next(rig, all_ok))
     for topic, name in zip(rig.topics, names):
