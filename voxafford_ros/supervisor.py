@@ -299,7 +299,10 @@ def launch(
     def terminate(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
 
+    # SIGINT explicitly too: a process started with SIGINT ignored (from a background shell,
+    # nohup) would otherwise not stop on Ctrl-C or the launch system's SIGINT.
     previous = signal.signal(signal.SIGTERM, terminate)
+    previous_int = signal.signal(signal.SIGINT, terminate)
     failed = False
     try:
         for node in system.nodes:
@@ -316,6 +319,7 @@ def launch(
     finally:
         codes = procs.stop()
         signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGINT, previous_int)
     print(f"{system.name}: stopped, exit codes {codes}")
     return 1 if failed or any(codes.values()) else 0
 
