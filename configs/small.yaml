@@ -1,9 +1,8 @@
 # The shipped `small` model: SmolLM2-135M-Instruct (all 30 layers, LoRA r=16) + small encoders,
-# sized to train on a 2-core CPU in about 70 minutes (stage 0 ~12, stage 1 ~20, stage 2 ~36 of
-# which ~11 fit the prompt head); the shipped model also continues stage 1 for 2500 steps (about
-# 100 minutes in all; README, "Training and evaluation"). Data:
-#   python -m voxafford_core.data.generate --out data/train --seed 1 --shapes-per-class 20 \
-#       --val-fraction 0 --views-per-shape 2
+# sized to train on a 2-core CPU. From nothing (data, stages 0, 1, 1 continued, 2 and every
+# evaluation table; resumable):
+#   make train TRAIN_ARGS="--ship"
+# Wall times per step: README, "Training and evaluation".
 preset: small
 use_fusion: true
 llm_input: none          # the LLM reads the instruction only: with its side frozen at this budget,
@@ -20,6 +19,12 @@ data_dir: data/train      # relative paths are taken from the working directory
 output_dir: runs/small
 seed: 0
 include_partial: true
+instructions: mixed      # stage 2 asks in the templates' words or in everyday words at even odds
+                         # (voxafford_core/data/grammar.py: commands, questions, indirect
+                         # requests, with and without the object's and part's name, typos);
+                         # never an open-set name nor a held-out phrasing
+hold_out_ood: true       # stage 2 never sees the OOD_PAIRS (a mug's wrap_grasp, a knife's stab,
+                         # ...), so `evaluate --split ood` measures pairs never trained together
 mixed_precision: "no"    # bf16 autocast is ~9x slower than fp32 on a CPU without AVX512-BF16
 log_every: 10
 save_every: 25
@@ -63,5 +68,5 @@ stage2:
   prompt_mean_share: 0.5 # half the fitted prompt starts in the token aggregation, as the mean of
                          # the enhanced tokens (the same p_aff), so the fusion reaches p_aff from
                          # step 1; at 0 its gates close and it changes no mask (docs/results.md)
-  unnamed_fraction: 0.5  # half the instructions ask about "the object" instead of naming it
+  unnamed_fraction: 0.0  # the grammar leaves the object unnamed itself ("it", "this")
   fit_fusion: true       # W_j start at a least-squares fit (off zero) and the gates at 0.5

@@ -1,4 +1,4 @@
-# configs/small.yaml with stage 2 on everyday requests instead of the templates, and the
+# configs/small.yaml with stage 2 on everyday requests only (no templates), and the
 # out-of-distribution pairs held out: the same stages 0-1, the same budget. From nothing:
 #   make train TRAIN_ARGS="--config configs/small_natural.yaml --work runs/natural"
 # Results beside the shipped model's: docs/results.md, "Stage 2 on everyday requests".

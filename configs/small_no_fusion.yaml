@@ -16,6 +16,8 @@ data_dir: data/train
 output_dir: runs/small_no_fusion
 seed: 0
 include_partial: true
+instructions: mixed      # as the full run
+hold_out_ood: true
 mixed_precision: "no"
 log_every: 10
 save_every: 25
@@ -39,4 +41,4 @@ stage2:
   prompt_mean_share: 0.5 # half the fitted prompt starts in the token aggregation, as the mean of
                          # the enhanced tokens (the same p_aff), so the fusion reaches p_aff from
                          # step 1; at 0 its gates close and it changes no mask (docs/results.md)
-  unnamed_fraction: 0.5  # half the instructions ask about "the object" instead of naming it
+  unnamed_fraction: 0.0  # as the full run

@@ -1,16 +1,16 @@
 """Instruction and answer templates for affordance queries (3D-ADLLM style).
 
 An instruction names the object and the affordance, phrased with one of several dozen
-templates; some templates also name the part (``"grasp the mug by its handle"``). The
+templates; some templates also name the part (``"grasp the mug's handle"``). The
 affordance is phrased with the closed-set vocabulary for training or with OpenAD's open-set
 names for evaluation (``vocabulary="open"``).
 
-Three closed-set phrases of these templates are OpenAD open-set names ("push", "pour from",
-"wrap your hand around"), so a model trained on them has read those open-set words. The
-``"natural"`` instruction style (:func:`training_instruction`, the grammar of
-:mod:`voxafford_core.data.grammar`) uses none of the open-set names and phrases requests as
-people type them; ``"templates"`` is these templates, kept as they are so that models trained
-on them are evaluated as they were.
+No closed-set phrase is an OpenAD open-set name in any inflection (a test expands every
+template over every category and affordance): ``pushable`` is "shove", ``pourable`` "tip the
+contents out of" and ``wrap_grasp`` "clasp", so the open split asks in words no training
+instruction used. The ``"natural"`` instruction style (:func:`training_instruction`, the
+grammar of :mod:`voxafford_core.data.grammar`) phrases requests as people type them;
+``"mixed"`` draws each instruction from one style or the other.
 """
 
 from __future__ import annotations
@@ -48,8 +48,8 @@ ANSWER_TOKEN = "[SEG]"
 _CLOSED_PHRASES: dict[str, str] = {
     "grasp": "grasp", "contain": "contain things", "lift": "lift", "openable": "open",
     "layable": "lie on", "sittable": "sit on", "support": "support things",
-    "wrap_grasp": "wrap your hand around", "pourable": "pour from", "move": "move",
-    "displaY": "display", "pushable": "push", "pull": "pull", "listen": "listen",
+    "wrap_grasp": "clasp", "pourable": "tip the contents out of", "move": "move",
+    "displaY": "display", "pushable": "shove", "pull": "pull", "listen": "listen",
     "wear": "wear", "press": "press", "cut": "cut", "stab": "stab",
 }  # fmt: skip
 _OPEN_PHRASES: dict[str, str] = dict(zip(AFFORDANCES, OPENAD_OPEN_NAMES[:-1]))
@@ -60,11 +60,11 @@ _OBJECT_PHRASES = {"fruit": "fruit", "earphone": "headphones", "trashcan": "tras
 TEMPLATES: tuple[str, ...] = (
     "where would you {affordance} this {object}?",
     "which part of the {object} can be used to {affordance}?",
-    "show me where to {affordance} the {object}.",
+    "show me where on the {object} to {affordance}.",
     "point out the region of the {object} used to {affordance}.",
     "segment the part of the {object} that lets you {affordance}.",
     "find the area of the {object} for the action '{affordance}'.",
-    "highlight where a person would {affordance} the {object}.",
+    "highlight where on the {object} a person would {affordance}.",
     "i want to {affordance}. which region of the {object} should i use?",
     "what part of this {object} affords the action {affordance}?",
     "locate the {affordance} region on the {object}.",
@@ -93,7 +93,7 @@ TEMPLATES: tuple[str, ...] = (
 )
 
 TEMPLATES_WITH_PART: tuple[str, ...] = (
-    "{affordance} the {object} by its {part}.",
+    "{affordance} the {object}'s {part}.",
     "use the {part} of the {object} to {affordance}.",
     "the {object}'s {part} is where you {affordance}; segment it.",
     "find the {part} of the {object}, which you use to {affordance}.",
@@ -104,7 +104,7 @@ TEMPLATES_WITH_PART: tuple[str, ...] = (
 )
 
 
-# Part templates read well only with a verb acting on the object ("grasp the mug by its handle").
+# Part templates read well only with a verb acting on the object ("grasp the mug's handle").
 _PART_TEMPLATE_AFFORDANCES = frozenset(
     {"grasp", "lift", "openable", "move", "pushable", "pull", "press", "wear"}
 )

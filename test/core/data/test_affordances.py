@@ -113,10 +113,10 @@ def test_instructions() -> None:
     texts = {make_instruction("mug", "grasp", rng) for _ in range(200)}
     assert len(texts) > 25
     assert all("mug" in t.lower() and "grasp" in t.lower() for t in texts)
-    assert any("by its handle" in t for t in texts)
+    assert any("the mug's handle" in t for t in texts)
     open_texts = [make_instruction("chair", "sittable", rng, vocabulary="open") for _ in range(50)]
     assert all("take a seat" in t.lower() and "sit on" not in t.lower() for t in open_texts)
-    assert affordance_phrase("pourable") == "pour from"
+    assert affordance_phrase("pourable") == "tip the contents out of"
     assert make_answer("mug", "grasp").endswith("[SEG].") and "handle" in make_answer(
         "mug", "grasp"
     )

@@ -58,11 +58,41 @@ def test_open_names_are_matched_as_whole_words_in_any_inflection() -> None:
         assert grammar.open_name_pattern().search(text) is None, text
 
 
-def test_the_legacy_templates_leak_three_open_names() -> None:
-    # Why the natural style exists: these closed-set phrases are OpenAD open-set names.
-    leaks = {a: contains_open_name(affordance_phrase(a)) for a in ("pushable", "pourable")}
-    assert leaks == {"pushable": "push", "pourable": "pour"}
-    assert contains_open_name(affordance_phrase("wrap_grasp")) == "wrap"
+def _every_template_instruction() -> set[str]:
+    from voxafford_core.data.instructions import (
+        _PART_TEMPLATE_AFFORDANCES,
+        TEMPLATES,
+        TEMPLATES_WITH_PART,
+        _part_phrase,
+        object_phrase,
+        unname_object,
+    )
+
+    texts = set()
+    for category, affordance in PAIRS:
+        fill = {"affordance": affordance_phrase(affordance), "object": object_phrase(category)}
+        for template in TEMPLATES:
+            texts.add(template.format(**fill, part=None))
+        part = _part_phrase(category, affordance)
+        if part is not None and affordance in _PART_TEMPLATE_AFFORDANCES:
+            texts |= {t.format(**fill, part=part) for t in TEMPLATES_WITH_PART}
+    return texts | {unname_object(t, c) for t in texts for c, _ in PAIRS[:1]}
+
+
+def test_no_template_instruction_uses_an_open_set_name_or_a_held_out_phrasing(
+    heldout_texts,
+) -> None:
+    texts = _every_template_instruction()
+    assert len(texts) > 1500
+    assert sorted({contains_open_name(t) for t in texts} - {None}) == []
+    # The phrases that once leaked, and their replacements.
+    assert contains_open_name("pour from") and contains_open_name("wrap your hand around")
+    assert [affordance_phrase(a) for a in ("pushable", "pourable", "wrap_grasp")] == [
+        "shove", "tip the contents out of", "clasp",
+    ]  # fmt: skip
+    padded = {f" {normalize(t)} " for t in texts}
+    inside = [h for h in heldout_texts if any(f" {normalize(h)} " in t for t in padded)]
+    assert inside == []
 
 
 def test_no_phrase_of_the_inventory_uses_an_open_set_name(table) -> None:

@@ -135,8 +135,8 @@ def test_step_seeds_differ_per_step_stage_and_rank():
         (["stage2.fit_prompt_head=false"], "fit_fusion needs fit_prompt_head"),
         (["stage2.prompt_mean_share=0"], "fit_fusion needs fit_prompt_head"),
         (["use_fusion=false"], "fit_fusion needs use_fusion"),
-        (["instructions=natural"], "'natural' leaves objects unnamed itself"),
-        (["instructions=mixed"], "'mixed' leaves objects unnamed itself"),
+        (["instructions=natural", "stage2.unnamed_fraction=0.5"], "'natural' leaves objects"),
+        (["stage2.unnamed_fraction=0.5"], "'mixed' leaves objects unnamed itself"),
     ],
 )
 def test_options_of_the_wrong_stage_are_refused_when_the_config_is_read(overrides, message):

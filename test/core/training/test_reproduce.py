@@ -87,7 +87,7 @@ def test_every_training_step_parses_as_train_reads_it(tmp_path):
 def test_the_natural_recipe_differs_from_the_shipped_one_in_stage_2_only():
     shipped = load_config(reproduce.CONFIG)
     natural = load_config(reproduce.CONFIG.parent / "small_natural.yaml")
-    assert shipped.instructions == "templates" and not shipped.hold_out_ood
+    assert shipped.instructions == "mixed" and shipped.hold_out_ood
     assert natural.instructions == "natural" and natural.hold_out_ood
     assert natural.stage1 == shipped.stage1 and natural.stage0 == shipped.stage0
     assert natural.stage2.steps == shipped.stage2.steps and natural.stage2.lr == shipped.stage2.lr
@@ -96,7 +96,7 @@ def test_the_natural_recipe_differs_from_the_shipped_one_in_stage_2_only():
 def test_a_work_directory_keeps_to_its_recipe(tmp_path):
     reproduce.check_recipe(tmp_path, reproduce.CONFIG)
     reproduce.check_recipe(tmp_path, reproduce.CONFIG)  # the same again: fine
-    with pytest.raises(SystemExit, match=r"another configuration \(differs in \['hold_out_ood'"):
+    with pytest.raises(SystemExit, match=r"another configuration \(differs in \['instructions'"):
         reproduce.check_recipe(tmp_path, reproduce.CONFIG.parent / "small_natural.yaml")
 
 

@@ -300,7 +300,7 @@ def test_prompt_targets_average_the_parts_that_carry_an_affordance(tmp_path):
 
 
 def test_prompt_alignment_pulls_the_prompts_to_their_parts(
-    full_run, mini_data, tmp_path, monkeypatch
+    full_run, mini_data, tmp_path, monkeypatch, capsys
 ):
     out, _ = full_run
     run_dir = _with_stage0_of(out, tmp_path / "align")
@@ -333,14 +333,18 @@ def test_prompt_alignment_pulls_the_prompts_to_their_parts(
     values = [r["align"] for r in records if r["stage"] == "stage2"]
     assert len(values) == 12 and all(np.isfinite(values))
     assert np.mean(values[-3:]) < 0.75 * np.mean(values[:3])
-    # Fitting the prompt head first starts those prompts at their targets (a handful of
-    # queries, more features than queries: close to exact), before any step.
+    # Fitting the prompt head first starts the fitted queries at their targets (a handful of
+    # queries, more features than queries: close to exact), and the first step's queries
+    # (the same items, phrased anew) well below where they start without the fit.
     fitted_dir = tmp_path / "fitted"
     shutil.copytree(run_dir / "stage1", fitted_dir / "stage1")
     fitted = _variant(align, fitted_dir, 2, steps=1, lr=1e-12, fit_prompt_head=True)
+    capsys.readouterr()
     run(fitted, stages=[2], progress=False)
+    residual = re.search(r"relative residual ([0-9.]+)", capsys.readouterr().out)
+    assert residual is not None and float(residual.group(1)) < 0.1
     first = json.loads((fitted_dir / "log.jsonl").read_text().splitlines()[0])
-    assert first["align"] < 0.2 * values[0]
+    assert first["align"] < 0.6 * values[0]
     # With the fusion fitted after the head (its path open through half the aggregation), the
     # W_j leave zero and the gates open; the prompts still start near their targets.
     fused_dir = tmp_path / "fused"
