@@ -2,72 +2,15 @@
 
 A recording arm isolates the sequence (the simulated and ROS arms are tested elsewhere)."""
 
-import numpy as np
 import pytest
+from grasp_test_helpers import RecordingArm, simple_plan
 
-from voxafford_core.grasping.arm import ArmInterface, ExecutionResult
-from voxafford_core.grasping.ik import PANDA_READY_Q
 from voxafford_core.grasping.pick import execute_pick
-from voxafford_core.grasping.planner import GraspPlan
-from voxafford_core.grasping.trajectory import TrajectoryConfig, plan_segment
-from voxafford_core.robot import PANDA_JOINT_NAMES
-
-Q0 = np.asarray(PANDA_READY_Q)
-Q_GRASP = Q0 + np.array([0.2, 0.1, 0.0, 0.1, 0.0, -0.1, 0.0])
-Q_LIFT = Q_GRASP + np.array([0.0, -0.1, 0.0, 0.1, 0.0, 0.0, 0.0])
-
-
-class RecordingArm(ArmInterface):
-    """Moves instantly to each trajectory's end and closes on a 2 cm object."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.q = Q0.copy()
-        self.width = 0.08
-        self.calls: list[str] = []
-
-    @property
-    def joint_names(self):
-        return PANDA_JOINT_NAMES
-
-    def joint_positions(self):
-        return self.q.copy()
-
-    def joint_velocities(self):
-        return np.zeros(7)
-
-    def _execute_checked(self, trajectory):
-        self.calls.append("execute")
-        self.q = trajectory.positions[-1].copy()
-        return ExecutionResult(True, "done", trajectory.duration)
-
-    def stop(self):
-        self.calls.append("stop")
-
-    def open_gripper(self, width=0.08):
-        self.calls.append("open")
-        self.width = width
-        return width
-
-    def close_gripper(self, width=0.0, force=40.0):
-        self.calls.append("close")
-        self.width = 0.02
-        return self.width
-
-    def gripper_width(self):
-        return self.width
 
 
 @pytest.fixture
 def plan():
-    cfg = TrajectoryConfig()
-    return GraspPlan(
-        True,
-        "planned",
-        stage="done",
-        approach=plan_segment(Q0, Q_GRASP, cfg),
-        lift=plan_segment(Q_GRASP, Q_LIFT, cfg),
-    )
+    return simple_plan()
 
 
 def test_uncanceled_pick_runs_every_motion(plan) -> None:

@@ -7,26 +7,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_pick_cancel import Q0, Q_GRASP, Q_LIFT, RecordingArm
+from grasp_test_helpers import RecordingArm, simple_plan
 
 from voxafford_core.grasping.pick import PickConfig
 from voxafford_core.grasping.planner import GraspPlan
 from voxafford_core.grasping.task import DetectedMask, PickTask
-from voxafford_core.grasping.trajectory import TrajectoryConfig, plan_segment
 
 
 def _plan() -> GraspPlan:
-    cfg = TrajectoryConfig()
-    return GraspPlan(
-        True,
-        "planned",
-        stage="done",
-        approach=plan_segment(Q0, Q_GRASP, cfg),
-        lift=plan_segment(Q_GRASP, Q_LIFT, cfg),
-        grasp_pose=np.eye(4),
-        width=0.02,
-        region="on the handle",
-    )
+    return simple_plan(grasp_pose=np.eye(4), width=0.02, region="on the handle")
 
 
 class Verifier:
