@@ -337,130 +337,164 @@ def _alignment(prompt: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) 
     return (prompt[valid].float() - target[valid]).pow(2).mean()
 
 
-def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
-    sc = cfg.stage1 if stage == 1 else cfg.stage2
-    rank, world = accelerator.process_index, accelerator.num_processes
-    num = model.config.num_points
-    if stage == 1:
-        items = _trim(stage1_items(cfg.data_dir, seed=cfg.seed), cfg.max_samples)
-        groups = group_items([it.group for it in items])
+class _StageData:
+    """A training stage's items grouped by shape, and the draw of one step's batch from them.
 
-        def fetch(i):
-            it = items[i]
+    ``groups[g]`` lists the items of shape ``g``; :meth:`draw` takes ``queries_per_shape`` of
+    each picked shape's items, the shape's cloud sampled to the model's ``num_points``.
+    """
+
+    def __init__(self, cfg: TrainConfig, stage: int, num_points: int):
+        self.stage, self.num_points = stage, num_points
+        self.sc = cfg.stage1 if stage == 1 else cfg.stage2
+        self.items: list = []
+        self.dataset = None
+        if stage == 1:
+            self.items = _trim(stage1_items(cfg.data_dir, seed=cfg.seed), cfg.max_samples)
+            self.groups = group_items([it.group for it in self.items])
+        else:
+            self.dataset = stage2_dataset(
+                cfg.data_dir,
+                include_partial=cfg.include_partial,
+                seed=cfg.seed,
+                instructions=cfg.instructions,
+                hold_out=stage2_hold_out(cfg.hold_out_ood),
+            )
+            if cfg.max_samples:
+                self.dataset.samples = self.dataset.samples[: cfg.max_samples]
+            self.groups = affordance_groups(self.dataset)
+        self.unnamed = stage == 2 and self.sc.unnamed_fraction > 0
+
+    def fetch(self, i: int) -> tuple[np.ndarray, str, np.ndarray]:
+        """Item ``i``'s points ``(N, 3)``, instruction and per-point target ``(N,)``."""
+        if self.stage == 1:
+            it = self.items[i]
             return it.points, it.instruction, it.target
+        it = self.dataset[i]
+        return it["points"].numpy(), it["instruction"], it["target"].numpy()
 
-    else:
-        dataset = stage2_dataset(
-            cfg.data_dir,
-            include_partial=cfg.include_partial,
-            seed=cfg.seed,
-            instructions=cfg.instructions,
-            hold_out=stage2_hold_out(cfg.hold_out_ood),
-        )
-        if cfg.max_samples:
-            dataset.samples = dataset.samples[: cfg.max_samples]
-        groups = affordance_groups(dataset)
-
-        def fetch(i):
-            it = dataset[i]
-            return it["points"].numpy(), it["instruction"], it["target"].numpy()
-
-    score_text = stage == 2 and sc.lambda_ce > 0
-    teachers = part_prompts = raw_targets = None
-    if stage == 2 and (sc.lambda_align > 0 or sc.fit_prompt_head):
-        path = sc.prompt_teacher or Path(cfg.output_dir) / "stage1" / PART_PROMPTS_FILE
-        part_prompts = load_part_prompts(path)
-        raw_targets, valid = prompt_targets(
-            part_prompts.raw_table(), [(s.category, s.affordance) for s in dataset.samples]
-        )
-        dev = accelerator.device
-        teachers = (part_prompts.normalise(raw_targets).to(dev), valid.to(dev))
-        accelerator.print(
-            f"[stage2] part prompts from {path}: {int(valid.sum())} of "
-            f"{len(dataset)} items have a target"
-        )
-
-    unnamed = stage == 2 and sc.unnamed_fraction > 0
-
-    def draw(picked, gen):
+    def draw(self, picked, gen: torch.Generator):
         """Points ``(B, num, 3)``, instructions, targets ``(Q, num)``, scene index ``(Q,)``
-        and the items drawn."""
+        and the items drawn, for the shapes ``picked``."""
+        sc = self.sc
         clouds, instructions, targets, scene_index, chosen = [], [], [], [], []
         for j, g in enumerate(picked):
-            members = groups[int(g)]
+            members = self.groups[int(g)]
             order = torch.randperm(len(members), generator=gen)[: sc.queries_per_shape]
             chosen.extend(int(members[int(k)]) for k in order)
-            rows = [fetch(int(members[int(k)])) for k in order]
+            rows = [self.fetch(int(members[int(k)])) for k in order]
             clouds.append(rows[0][0])
             for k, r in zip(order, rows):
                 text = r[1]
-                if unnamed and float(torch.rand((), generator=gen)) < sc.unnamed_fraction:
-                    text = unname_object(text, dataset.samples[int(members[int(k)])].category)
+                if self.unnamed and float(torch.rand((), generator=gen)) < sc.unnamed_fraction:
+                    text = unname_object(text, self.dataset.samples[int(members[int(k)])].category)
                 instructions.append(text)
                 targets.append(np.asarray(r[2], dtype=np.float32))
                 scene_index.append(j)
-        pts, picks = _stack_points(clouds, num, gen, sc.sampling)
+        pts, picks = _stack_points(clouds, self.num_points, gen, sc.sampling)
         target = torch.stack([torch.from_numpy(t)[picks[j]] for t, j in zip(targets, scene_index)])
         return pts, instructions, target, torch.tensor(scene_index), chosen
 
-    def compute(module, step, gen):
-        # A step: batch_size point clouds, and up to queries_per_shape of each one's queries
-        # (its parts or its affordances), so one shape is asked several different things.
+
+class _MaskStep:
+    """One optimiser step's loss for the model's own query path (``compute`` of a
+    :class:`StageSpec`): ``batch_size`` point clouds, and up to ``queries_per_shape`` of each
+    one's queries (its parts or its affordances), so one shape is asked several things."""
+
+    def __init__(self, cfg: TrainConfig, data: _StageData, accelerator, teachers):
+        self.cfg, self.data, self.accelerator, self.teachers = cfg, data, accelerator, teachers
+        self.sc = data.sc
+        self.score_text = data.stage == 2 and self.sc.lambda_ce > 0
+
+    def __call__(self, module, step: int, gen: torch.Generator):
+        sc, data, acc = self.sc, self.data, self.accelerator
         picked = batch_indices(
-            len(groups), sc.batch_size, step, seed=cfg.seed, stage=stage, rank=rank, world=world
+            len(data.groups),
+            sc.batch_size,
+            step,
+            seed=self.cfg.seed,
+            stage=data.stage,
+            rank=acc.process_index,
+            world=acc.num_processes,
         )
-        pts, instructions, target, scene_index, chosen = draw(picked, gen)
-        dev = accelerator.device
+        pts, instructions, target, scene_index, chosen = data.draw(picked, gen)
+        dev = acc.device
         target = target.to(dev)
         out = module(
             pts.to(dev),
             instructions,
             None,
-            labels_text=score_text,
+            labels_text=self.score_text,
             scene_index=scene_index.to(dev),
         )
         loss, logs = _mask_objective(out.logits, target, sc)
-        if score_text and out.lm_loss is not None:
+        if self.score_text and out.lm_loss is not None:
             loss = loss + sc.lambda_ce * out.lm_loss
             logs["ce"] = float(out.lm_loss.detach())
         if sc.lambda_align > 0:
             rows = torch.tensor(chosen, device=dev)
-            align = _alignment(out.aux["prompt"][:, 0], teachers[0][rows], teachers[1][rows])
+            teacher, valid = self.teachers
+            align = _alignment(out.aux["prompt"][:, 0], teacher[rows], valid[rows])
             loss = loss + sc.lambda_align * align
             logs["align"] = float(align.detach())
         return loss, logs
 
-    if stage == 1 and sc.prompt == "part_embedding":
-        return _part_prompt_spec(cfg, model, accelerator, sc, items, groups, draw)
-    if sc.prompt != "llm":
-        raise ValueError(f"stage{stage}.prompt must be 'llm' (only stage 1 takes part_embedding)")
-    # The token projection's standardisation, measured once on the same training queries in
-    # every process (a resumed run then restores the measured one with its state).
-    if not bool(model.token_projection.calibrated):
-        gen = torch.Generator().manual_seed(cfg.seed)
-        calib = np.random.default_rng([cfg.seed, 99]).permutation(len(groups))
-        pts, instructions, _, scene_index, _ = draw(calib[:CALIBRATION_SHAPES], gen)
-        was_training = model.training
-        model.eval()
-        fits.calibrate_token_projection(
-            model, pts.to(accelerator.device), instructions, scene_index
-        )
-        model.train(was_training)
-        accelerator.print(
-            f"[stage{stage}] token projection calibrated: {len(instructions)} queries"
-        )
+
+def _stage2_teachers(cfg: TrainConfig, data: _StageData, accelerator):
+    """Stage 1's part prompts, each stage-2 item's raw target prompt among them, and the
+    normalised teachers ``(targets (Q, D), valid (Q,))`` on the device; ``None`` each when
+    stage 2 neither aligns nor fits the prompt head."""
+    sc = cfg.stage2
+    if not (sc.lambda_align > 0 or sc.fit_prompt_head):
+        return None, None, None
+    path = sc.prompt_teacher or Path(cfg.output_dir) / "stage1" / PART_PROMPTS_FILE
+    part_prompts = load_part_prompts(path)
+    raw_targets, valid = prompt_targets(
+        part_prompts.raw_table(), [(s.category, s.affordance) for s in data.dataset.samples]
+    )
+    dev = accelerator.device
+    teachers = (part_prompts.normalise(raw_targets).to(dev), valid.to(dev))
+    accelerator.print(
+        f"[stage2] part prompts from {path}: {int(valid.sum())} of "
+        f"{len(data.dataset)} items have a target"
+    )
+    return part_prompts, raw_targets, teachers
+
+
+def _calibrate_token_projection(cfg: TrainConfig, model, accelerator, data: _StageData) -> None:
+    """The token projection's standardisation, measured once on the same training queries in
+    every process (a resumed run then restores the measured one with its state)."""
+    if bool(model.token_projection.calibrated):
+        return
+    gen = torch.Generator().manual_seed(cfg.seed)
+    calib = np.random.default_rng([cfg.seed, 99]).permutation(len(data.groups))
+    pts, instructions, _, scene_index, _ = data.draw(calib[:CALIBRATION_SHAPES], gen)
+    was_training = model.training
+    model.eval()
+    fits.calibrate_token_projection(model, pts.to(accelerator.device), instructions, scene_index)
+    model.train(was_training)
+    accelerator.print(
+        f"[stage{data.stage}] token projection calibrated: {len(instructions)} queries"
+    )
+
+
+def _check_frozen_groups(model, stage: int, frozen: Sequence[str]) -> None:
+    """Refuse a frozen group that no stage knows (checked before the minutes-long head fit).
+    A group this model has no parameters in (the scene projector with llm_input='none') is
+    known, and freezing it does nothing."""
     from voxafford_core.modeling.voxafford import STAGE_GROUPS
 
-    # Checked before the (minutes-long) head fit. A group this model has no parameters in
-    # (the scene projector with llm_input='none') is known, and freezing it does nothing.
     known = set(model.parameter_groups()) | set(STAGE_GROUPS[1]) | set(STAGE_GROUPS[2])
-    unknown = sorted(set(sc.frozen_groups) - known)
+    unknown = sorted(set(frozen) - known)
     if unknown:
         raise ValueError(
             f"stage{stage}.frozen_groups has unknown groups {unknown}; known: {sorted(known)}"
         )
-    if stage == 2 and sc.fit_prompt_head:
-        _fit_prompt_head(cfg, model, accelerator, groups, draw, part_prompts, raw_targets, teachers)
+
+
+def _trainable(model, stage: int, sc: StageConfig) -> tuple[list, dict[int, float]]:
+    """Freeze what ``stage`` and ``sc.frozen_groups`` keep fixed; the parameters left to train
+    and the learning-rate scale of those on the query path and the injection."""
     model.freeze_for_stage(stage)
     groups_now = model.parameter_groups()
     for name in sc.frozen_groups:
@@ -476,6 +510,27 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
         for _, p in named
         if p.requires_grad
     }
+    return params, lr_scales
+
+
+def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
+    """Stage 1 or 2 of the model: its data, its starting fits and what it trains."""
+    data = _StageData(cfg, stage, model.config.num_points)
+    sc = data.sc
+    part_prompts = raw_targets = teachers = None
+    if stage == 2:
+        part_prompts, raw_targets, teachers = _stage2_teachers(cfg, data, accelerator)
+    if stage == 1 and sc.prompt == "part_embedding":
+        return _part_prompt_spec(cfg, model, accelerator, sc, data.items, data.groups, data.draw)
+    if sc.prompt != "llm":
+        raise ValueError(f"stage{stage}.prompt must be 'llm' (only stage 1 takes part_embedding)")
+    _calibrate_token_projection(cfg, model, accelerator, data)
+    _check_frozen_groups(model, stage, sc.frozen_groups)
+    if stage == 2 and sc.fit_prompt_head:
+        _fit_prompt_head(
+            cfg, model, accelerator, data.groups, data.draw, part_prompts, raw_targets, teachers
+        )
+    params, lr_scales = _trainable(model, stage, sc)
 
     def load(d):
         model.load_trainable_state_dict(d, source=f"stage{stage} state")
@@ -486,7 +541,7 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
         module=model,
         params=params,
         config=sc,
-        compute=compute,
+        compute=_MaskStep(cfg, data, accelerator, teachers),
         state=model.trainable_state_dict,
         load_state=load,
         lr_scales=lr_scales,
