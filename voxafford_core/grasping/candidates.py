@@ -12,6 +12,13 @@ allowed) and rotations about the approach axis. Each is kept only when
 * no cloud point lies inside the fingers or the palm, swept back along the approach;
 * no part of the hand comes below the table plane plus a clearance.
 
+When no grasp survives at those depths (a knife lying flat, a few mm tall; the shallow band at
+a bowl's rim), fingertip grasps are searched from straight above: the tips reach
+``fingertip_overlaps`` past the region's nearest point between the fingers, stopped
+``fingertip_table_clearance`` above the table by the hand's exact boxes (the table is a known
+plane, so the cloud's collision margin does not apply), and the region must reach down to the
+tips on both jaws, so that the pads, which end at the tips, touch the region alone.
+
 Survivors are ranked by antipodal quality, distance to the mask centroid, approach
 preference and closeness to the object's centroid (a grasp near the centre of mass lifts
 with less torque on the fingers).
@@ -76,6 +83,31 @@ class CandidateConfig:
     )
     depths: tuple[float, ...] = param(
         (0.0, 0.015, 0.03), description="TCP offsets beyond the centre along the approach (m)"
+    )
+    fingertip_overlaps: tuple[float, ...] = param(
+        (0.003, 0.006, 0.012),
+        description="Fingertip grasps, searched when no grasp at the depths above survives: how "
+        "far the finger tips reach past the region's nearest point along the approach (m), each "
+        "cut short where the table stops them; () turns them off",
+    )
+    fingertip_min_overlap: float = param(
+        0.002,
+        description="Least reach of the finger tips into the region in a fingertip grasp (m)",
+    )
+    fingertip_region_tolerance: float = param(
+        0.002,
+        description="How far the finger tips of a fingertip grasp may pass the region's deepest "
+        "point on each jaw (m): about half the voxel size",
+    )
+    fingertip_max_tilt_deg: float = param(
+        0.0,
+        description="Largest tilt from straight down of a fingertip grasp's approach (deg): a "
+        "tilted shallow pinch takes a solid's edge for a thin wall",
+    )
+    fingertip_table_clearance: float = param(
+        0.0015,
+        description="Least height of the hand (its exact boxes, no collision margin) above the "
+        "table in a fingertip grasp (m)",
     )
     tilts_deg: tuple[float, ...] = param(
         (0.0, 30.0, 60.0, 90.0),
@@ -149,6 +181,32 @@ class CandidateConfig:
         ):
             check_positive("CandidateConfig", name, getattr(self, name))
         self.depths = tuple(float(d) for d in self.depths)
+        self.fingertip_overlaps = tuple(float(d) for d in self.fingertip_overlaps)
+        if any(not 0.0 < d <= 0.05 for d in self.fingertip_overlaps):
+            raise ValueError(
+                "CandidateConfig.fingertip_overlaps must lie in (0, 0.05] m, got "
+                f"{self.fingertip_overlaps}"
+            )
+        check_range(
+            "CandidateConfig",
+            "fingertip_region_tolerance",
+            self.fingertip_region_tolerance,
+            0.0,
+            0.05,
+        )
+        check_range(
+            "CandidateConfig", "fingertip_max_tilt_deg", self.fingertip_max_tilt_deg, 0.0, 90.0
+        )
+        check_range(
+            "CandidateConfig", "fingertip_min_overlap", self.fingertip_min_overlap, 0.0, 0.05
+        )
+        check_range(
+            "CandidateConfig",
+            "fingertip_table_clearance",
+            self.fingertip_table_clearance,
+            0.0,
+            0.05,
+        )
         self.tilts_deg = tuple(float(t) for t in self.tilts_deg)
         if not self.depths or not self.tilts_deg:
             raise ValueError("CandidateConfig.depths and tilts_deg need at least one value")
@@ -356,7 +414,24 @@ def generate_candidates(
     max_w = g.max_width - 2 * g.width_margin
     radius = np.linalg.norm(np.maximum(np.abs(palm_lo), np.abs(palm_hi))) + 0.01
 
-    for c0, bar in zip(centres, bar_axes):
+    # The hand without the collision margin: the table is a known plane, not a noisy cloud.
+    tip_lo = np.minimum(
+        [-g.palm_half_x, -g.palm_half_y, g.palm_z - g.palm_depth - reach],
+        [-g.finger_width / 2, -half_open - g.finger_thickness, g.palm_z - reach],
+    )
+    tip_hi = np.maximum(
+        [g.palm_half_x, g.palm_half_y, g.palm_z],
+        [g.finger_width / 2, half_open + g.finger_thickness, g.finger_tip_z],
+    )
+
+    def search(fingertip: bool) -> None:
+        """Evaluate every centre, rotation and depth; the depths are offsets from the centre
+        (deep grasps), or with ``fingertip`` the tips' reach into the region (see the module
+        docstring)."""
+        for c0, bar in zip(centres, bar_axes):
+            _search_centre(c0, bar, fingertip)
+
+    def _search_centre(c0: np.ndarray, bar: np.ndarray | None, fingertip: bool) -> None:
         # Reject approaches that point back at the robot base (unreachable with a Panda).
         horiz = c0[:2] / max(np.linalg.norm(c0[:2]), 1e-9)
         keep = rots_all[:, :2, 2] @ horiz >= -cfg.max_reach_back
@@ -372,13 +447,21 @@ def generate_candidates(
         x, y, z0 = x.T, y.T, z0.T  # (R, n)
         n_y = np.abs(n_near @ r32[:, :, 1].T).T  # (R, n)
         slab = (np.abs(x) <= g.finger_width / 2) & (np.abs(y) <= half_open)
-        for depth in cfg.depths:
-            z = z0 - np.float32(depth)
+        if fingertip:
+            depth_sets = _fingertip_depths(
+                c0, rots, z0, slab & m_near, cfg, _box_min_z(rots, tip_lo, tip_hi)
+            )
+        else:
+            depth_sets = [(np.full(len(rots), d), np.ones(len(rots), bool)) for d in cfg.depths]
+        for depth, valid in depth_sets:
+            z = z0 - depth[:, None].astype(np.float32)
             stats.evaluated += len(rots)
+            # A fingertip grasp the table stops short of the region is one that hits the table.
+            stats.below_table += int((~valid).sum())
             inside = slab & (z >= g.palm_z) & (z <= g.finger_tip_z)
             count = inside.sum(axis=1)
-            ok = count >= cfg.min_contact_points
-            stats.too_few_points += int((~ok).sum())
+            ok = valid & (count >= cfg.min_contact_points)
+            stats.too_few_points += int((valid & ~ok).sum())
             sel = np.flatnonzero(ok)
             if not sel.size:
                 continue
@@ -414,6 +497,15 @@ def generate_candidates(
                 (band_l & m_near).sum(axis=1) / n_l, (band_r & m_near).sum(axis=1) / n_r
             )
             on_ok = anti & (on_mask >= cfg.min_mask_fraction)
+            if fingertip:
+                # The pads end at the tips: the region must reach down to them on both jaws, or
+                # a tip hangs past a shallow region (a rim band) onto its neighbour.
+                zk = z[sel]
+                deepest = np.minimum(
+                    np.where(band_l & m_near, zk, -np.inf).max(axis=1),
+                    np.where(band_r & m_near, zk, -np.inf).max(axis=1),
+                )
+                on_ok &= deepest >= g.finger_tip_z - cfg.fingertip_region_tolerance
             stats.off_mask += int((anti & ~on_ok).sum())
             keep_k = np.flatnonzero(on_ok)
             if not keep_k.size:
@@ -436,15 +528,21 @@ def generate_candidates(
             stats.in_collision += int((~free).sum())
             if len(o_near):
                 hits = hits + _obstacle_hits(
-                    o_near, rots[rows], depth, shift[keep_k], g, finger_hi, palm_lo, palm_hi
+                    o_near, rots[rows], depth[rows], shift[keep_k], g, finger_hi, palm_lo, palm_hi
                 )
                 clear = hits <= cfg.max_collision_points
                 stats.touching_others += int((free & ~clear).sum())
                 free = clear
             rots_k = rots[rows]
-            centre = c0 + depth * rots_k[:, :, 2] + shift[keep_k, None] * rots_k[:, :, 1]
-            low = centre[:, 2] + _box_min_z(rots_k, hand_lo, hand_hi)
-            above = low >= cfg.table_z + cfg.table_clearance
+            centre = (
+                c0 + depth[rows, None] * rots_k[:, :, 2] + shift[keep_k, None] * rots_k[:, :, 1]
+            )
+            if fingertip:
+                low = centre[:, 2] + _box_min_z(rots_k, tip_lo, tip_hi)
+                above = low >= cfg.table_z + cfg.fingertip_table_clearance - 1e-9
+            else:
+                low = centre[:, 2] + _box_min_z(rots_k, hand_lo, hand_hi)
+                above = low >= cfg.table_z + cfg.table_clearance
             stats.below_table += int((free & ~above).sum())
             for k in np.flatnonzero(free & above):
                 kk = keep_k[k]
@@ -469,14 +567,53 @@ def generate_candidates(
                         int(count[rows[k]]),
                     )
                 )
+
+    search(fingertip=False)
+    if not found and cfg.fingertip_overlaps:
+        search(fingertip=True)
     found.sort(key=lambda cand: -cand.score)
     return _deduplicate(found, cfg.max_candidates), stats
+
+
+def _fingertip_depths(
+    c0: np.ndarray,
+    rots: np.ndarray,
+    z0: np.ndarray,
+    region: np.ndarray,
+    cfg: CandidateConfig,
+    low: np.ndarray,
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """TCP offsets of fingertip grasps about ``c0 (3,)``, one ``(depth (R,), valid (R,))`` per
+    ``cfg.fingertip_overlaps``.
+
+    ``z0 (R, n)`` holds the nearby points' coordinates along each rotation's approach (from
+    ``c0``), ``region (R, n)`` which of them are region points between the open fingers, and
+    ``low (R,)`` the lowest base-frame z of the hand's exact boxes relative to its TCP. The tips
+    go ``overlap`` past the region's nearest point, no lower than ``fingertip_table_clearance``
+    above the table; a rotation is valid when they still reach ``fingertip_min_overlap`` into
+    the region.
+    """
+    tip = cfg.gripper.finger_tip_z
+    nearest = np.where(region, z0, np.inf).min(axis=1).astype(np.float64)
+    down = -rots[:, 2, 2]  # how much the approach points down
+    seen = np.isfinite(nearest) & (down >= np.cos(np.radians(cfg.fingertip_max_tilt_deg)) - 1e-9)
+    nearest = np.where(seen, nearest, 0.0)
+    room = c0[2] + low - cfg.table_z - cfg.fingertip_table_clearance
+    limit = np.full(len(rots), np.inf)
+    going_down = down > 1e-6
+    limit[going_down] = room[going_down] / down[going_down]
+    out = []
+    for overlap in cfg.fingertip_overlaps:
+        depth = np.minimum(nearest + overlap - tip, limit)
+        valid = seen & (depth + tip - nearest >= cfg.fingertip_min_overlap - 1e-9)
+        out.append((np.where(valid, depth, 0.0), valid))
+    return out
 
 
 def _obstacle_hits(
     obstacles: np.ndarray,
     rots: np.ndarray,
-    depth: float,
+    depth: np.ndarray,
     shift: np.ndarray,
     g: GripperGeometryConfig,
     finger_hi: np.ndarray,
@@ -485,11 +622,12 @@ def _obstacle_hits(
 ) -> np.ndarray:
     """Per candidate ``(C,)``, how many ``obstacles (M, 3)`` (relative to the centre point)
     lie in its hand boxes or between its open fingers. Candidate ``c`` has rotation
-    ``rots[c]``, its TCP ``depth`` along the approach and ``shift[c]`` along the closing axis."""
+    ``rots[c]``, its TCP ``depth[c]`` along the approach and ``shift[c]`` along the closing
+    axis."""
     r32 = rots.astype(np.float32)
     x = np.einsum("md,cd->cm", obstacles, r32[:, :, 0])
     y = np.einsum("md,cd->cm", obstacles, r32[:, :, 1]) - shift[:, None].astype(np.float32)
-    z = np.einsum("md,cd->cm", obstacles, r32[:, :, 2]) - np.float32(depth)
+    z = np.einsum("md,cd->cm", obstacles, r32[:, :, 2]) - depth[:, None].astype(np.float32)
     ax, ay = np.abs(x), np.abs(y)
     # The fingers' whole span along the closing axis (both fingers and the gap), swept back.
     in_hand = (ax <= finger_hi[0]) & (ay <= finger_hi[1]) & (z >= palm_lo[2]) & (z <= finger_hi[2])
