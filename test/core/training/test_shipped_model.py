@@ -14,7 +14,7 @@ from voxafford_core.training.config import load_config
 CONFIG = Path(__file__).resolve().parents[3] / "configs" / "small.yaml"
 
 # Closed-vocabulary queries on four held-out shapes (17 queries; all-positive IoU 0.29); the
-# full evaluation (docs/results.md) gives closed-set full-view mIoU^i 57.7.
+# full evaluation (docs/results.md) gives closed-set full-view mIoU^i 52.8.
 MIN_HELD_OUT_IOU = 0.35
 
 pytestmark = pytest.mark.skipif(
