@@ -1,7 +1,7 @@
 # configs/small.yaml with stage 2 on everyday requests only (no templates), and the
 # out-of-distribution pairs held out: the same stages 0-1, the same budget. From nothing:
 #   make train TRAIN_ARGS="--config configs/small_natural.yaml --work runs/natural"
-# Results beside the shipped model's: docs/results.md, "Stage 2 on everyday requests".
+# Results beside the shipped model's: docs/results.md, "What the instructions bought".
 preset: small
 use_fusion: true
 llm_input: none          # the LLM reads the instruction only: with its side frozen at this budget,
