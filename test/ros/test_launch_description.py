@@ -333,8 +333,13 @@ def test_supervisor_launches_a_system_and_stops_it(ros_context, spin_until, tmp_
             executor, lambda: proc.poll() is None and client.service_is_ready(), 120.0
         )
         assert ready, f"affordance_node never offered its parameter service ({proc.poll()})"
-        future = client.call_async(GetParameters.Request(names=names))
-        assert spin_until(executor, future.done, 30.0)
+        # A service can be discovered before its reply path is matched (DDS discovery is not
+        # atomic), and a first request then goes unanswered: ask again.
+        for _ in range(3):
+            future = client.call_async(GetParameters.Request(names=names))
+            if spin_until(executor, future.done, 10.0):
+                break
+        assert future.done(), "affordance_node's parameter service never answered"
         replies = zip(names, future.result().values)
         got = [Parameter.from_parameter_msg(_msg(n, v)).value for n, v in replies]
     finally:

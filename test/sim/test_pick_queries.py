@@ -63,8 +63,10 @@ def test_no_phrasing_is_a_training_template():
     phrases = {affordance_phrase(a, v) for a in AFFORDANCES for v in ("closed", "open")}
     for template, obj, aff in itertools.product(TEMPLATES, objects, phrases):
         rendered.add(normal(template.format(object=object_phrase(obj), affordance=aff)))
+    # The templates that name the part are only ever filled with the closed-set phrases.
+    closed = {affordance_phrase(a, "closed") for a in AFFORDANCES}
     for template, obj, aff, part in itertools.product(
-        TEMPLATES_WITH_PART, objects, phrases, ("handle", "body")
+        TEMPLATES_WITH_PART, objects, closed, ("handle", "body")
     ):
         rendered.add(normal(template.format(object=obj, affordance=aff, part=part)))
     clash = [q for _, _, q in all_phrasings() if normal(q) in rendered]
