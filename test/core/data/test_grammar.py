@@ -71,12 +71,13 @@ def _every_template_instruction() -> set[str]:
     texts = set()
     for category, affordance in PAIRS:
         fill = {"affordance": affordance_phrase(affordance), "object": object_phrase(category)}
-        for template in TEMPLATES:
-            texts.add(template.format(**fill, part=None))
+        pair = {template.format(**fill, part=None) for template in TEMPLATES}
         part = _part_phrase(category, affordance)
         if part is not None and affordance in _PART_TEMPLATE_AFFORDANCES:
-            texts |= {t.format(**fill, part=part) for t in TEMPLATES_WITH_PART}
-    return texts | {unname_object(t, c) for t in texts for c, _ in PAIRS[:1]}
+            pair |= {t.format(**fill, part=part) for t in TEMPLATES_WITH_PART}
+        # Training also asks about "the object" in place of the category's name.
+        texts |= pair | {unname_object(t, category) for t in pair}
+    return texts
 
 
 def test_no_template_instruction_uses_an_open_set_name_or_a_held_out_phrasing(
