@@ -1,4 +1,4 @@
-"""AffordanceDetector on the synthetic tabletop (mug, box, ball, can) with the tiny model: the
+"""AffordanceDetector on the synthetic tabletop (mug, box, ball, cup) with the tiny model: the
 object a request names is chosen by its size, once encoded; stage timings add up."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from voxafford_core.detector import AffordanceDetector, DetectorConfig, named_ob
 from voxafford_core.perception.synthetic import render_scene
 from voxafford_core.predictor import AffordancePredictor
 
-MUG, BALL, CAN = (0.55, 0.04), (0.70, 0.27), (0.36, 0.25)
+MUG, BALL, CUP = (0.55, 0.04), (0.70, 0.27), (0.36, 0.25)
 
 
 class CountingPredictor:
@@ -54,10 +54,10 @@ def _stages_add_up(timings: dict[str, float]) -> None:
 @pytest.mark.parametrize(
     ("query", "object_name", "xy", "category"),
     [
-        ("grasp it", "cup", CAN, "cup"),
+        ("grasp it", "cup", CUP, "cup"),
         ("grasp it", "apple", BALL, "fruit"),
         ("grasp it", "Coffee Mug", MUG, "mug"),
-        ("grasp the cup", "", CAN, "cup"),  # the query names it
+        ("grasp the cup", "", CUP, "cup"),  # the query names it
         ("grasp the mug by its handle", "", MUG, "mug"),
         ("grasp it by the handle", "", MUG, ""),  # nothing named: nearest the centre
     ],
@@ -127,9 +127,16 @@ def _box(lo: tuple[float, float, float], hi: tuple[float, float, float], step: f
     return grid.astype(np.float32)
 
 
-# A mug seen in two pieces: a 7 x 7 cm body (a cup's size alone) and its handle 1 cm beside it;
-# together 10.5 x 7 cm, 9.5 cm tall: a mug. A ball 30 cm away.
-BODY = _box((0.0, 0.0, 0.0), (0.07, 0.07, 0.095))
+def _open_box(lo: tuple[float, float, float], hi: tuple[float, float, float]):
+    """The walls and the bottom of a box, open at the top (a container)."""
+    grid = _box(lo, hi)
+    on_wall = np.isclose(grid[:, :2], lo[:2], atol=1e-6) | np.isclose(grid[:, :2], hi[:2], atol=1e-6)
+    return grid[on_wall.any(axis=1) | np.isclose(grid[:, 2], lo[2], atol=1e-6)]
+
+
+# A mug seen in two pieces: a 7 x 7 cm open body (a cup's size alone) and its handle 1 cm beside
+# it; together 10.5 x 7 cm, 9.5 cm tall: a mug. A ball (a solid) 30 cm away.
+BODY = _open_box((0.0, 0.0, 0.0), (0.07, 0.07, 0.095))
 HANDLE = _box((0.08, 0.025, 0.02), (0.105, 0.045, 0.075))
 FAR_BALL = _box((0.40, 0.0, 0.0), (0.47, 0.07, 0.07))
 
@@ -150,10 +157,24 @@ def test_pieces_of_the_named_object_are_measured_together() -> None:
     assert choose_object(apart, "mug", None, 0.0, default=0).index == -1
 
 
+def test_a_cup_and_a_fruit_of_one_size_are_told_apart_by_their_tops() -> None:
+    from voxafford_core.detector import choose_object
+
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(3000, 3))
+    fruit = (d / np.linalg.norm(d, axis=1, keepdims=True) * 0.036 + [0.3, 0.0, 0.036])
+    cup = _open_box((0.0, 0.0, 0.0), (0.07, 0.07, 0.08))
+    clusters = [cup, fruit.astype(np.float32)]
+    # Both the footprint and the height of each fit either category; the perception's default
+    # (the cup, cluster 0) does not decide it.
+    assert choose_object(clusters, "fruit", None, 0.0, default=0).index == 1
+    assert choose_object(clusters, "cup", None, 0.0, default=1).index == 0
+
+
 def test_the_only_object_on_the_table_is_taken_whatever_its_size() -> None:
     from voxafford_core.detector import choose_object
 
-    big_mug = _box((0.0, 0.0, 0.0), (0.16, 0.12, 0.14))  # larger than any generated mug
+    big_mug = _open_box((0.0, 0.0, 0.0), (0.16, 0.12, 0.14))  # larger than any generated mug
     one = choose_object([big_mug], "mug", None, 0.0, default=0)
     assert one.index == 0 and "outside a mug's size range" in one.note
     pieces = choose_object([BODY, HANDLE], "bottle", None, 0.0, default=0)

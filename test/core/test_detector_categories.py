@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from voxafford_core.data.shapes import CATEGORIES, make_shape
 from voxafford_core.perception.categories import (
+    CATEGORY_DIPS,
     CATEGORY_SIZES,
+    DIP_ALLOWANCE,
     CATEGORY_WORDS,
     QUERY_WORDS,
     ObjectSize,
@@ -20,7 +24,8 @@ from voxafford_core.perception.categories import (
 
 
 def test_every_category_has_a_size_range() -> None:
-    assert set(CATEGORY_SIZES) == set(CATEGORIES)
+    assert set(CATEGORY_SIZES) == set(CATEGORIES) == set(CATEGORY_DIPS)
+    assert all(0.0 <= lo <= hi <= 1.0 for lo, hi in CATEGORY_DIPS.values())
     for name, ranges in CATEGORY_SIZES.items():
         assert len(ranges) == 3, name
         assert all(0 < lo <= hi for lo, hi in ranges), name
@@ -28,13 +33,53 @@ def test_every_category_has_a_size_range() -> None:
 
 
 def test_fresh_generator_shapes_fall_in_their_range() -> None:
-    # Other shapes than the ones the table was measured on: the ranges are the generator's.
-    rng = np.random.default_rng(12345)
+    # Other shapes than the ones the tables were measured on: the ranges are the generator's.
+    # Sizes from the vertices (the extremes), the dip from surface points (its middle).
+    rng, surface = np.random.default_rng(12345), np.random.default_rng(0)
     for category in CATEGORIES:
         for _ in range(4):
-            size = measure(np.asarray(make_shape(category, rng).vertices))
+            shape = make_shape(category, rng)
+            sides = dataclasses.replace(measure(np.asarray(shape.vertices)), dip=None)
+            assert size_mismatch(sides, category, allowances=False) < 0.03, (category, sides)
+            dip = measure(shape.sample_points(4000, surface)[0]).dip
+            size = dataclasses.replace(sides, dip=dip)
             assert size_mismatch(size, category, allowances=False) < 0.03, (category, size)
             assert category in consistent_categories(size), (category, size)
+
+
+def _open_cup(rng: np.random.Generator, n: int = 4000) -> np.ndarray:
+    """An open cylinder 7 cm wide and 9 cm tall with its inside bottom 5 mm up."""
+    angle = rng.uniform(0, 2 * np.pi, n)
+    wall = np.stack([0.035 * np.cos(angle), 0.035 * np.sin(angle), rng.uniform(0, 0.09, n)], 1)
+    radius = 0.035 * np.sqrt(rng.random(n // 4))
+    angle = rng.uniform(0, 2 * np.pi, n // 4)
+    bottom = np.stack([radius * np.cos(angle), radius * np.sin(angle), np.full(n // 4, 0.005)], 1)
+    return np.concatenate([wall, bottom])
+
+
+def _ball(rng: np.random.Generator, n: int = 4000, radius: float = 0.036) -> np.ndarray:
+    d = rng.normal(size=(n, 3))
+    return d / np.linalg.norm(d, axis=1, keepdims=True) * radius + [0.0, 0.0, radius]
+
+
+def test_the_top_tells_an_open_cup_from_a_fruit_of_its_size() -> None:
+    rng = np.random.default_rng(0)
+    cup, ball = measure(_open_cup(rng)), measure(_ball(rng))
+    assert cup.dip is not None and cup.dip > 0.9  # the middle is the inside bottom
+    assert ball.dip is not None and ball.dip < 0.05  # the middle is the top
+    # Footprint and height alone fit both categories ...
+    for size in (cup, ball):
+        sides = dataclasses.replace(size, dip=None)
+        assert {"cup", "fruit"} <= set(consistent_categories(sides)), size
+    # ... the dip tells them apart.
+    assert "cup" in consistent_categories(cup) and "fruit" not in consistent_categories(cup)
+    assert "fruit" in consistent_categories(ball) and "cup" not in consistent_categories(ball)
+    # A cup whose inside the cameras cannot see is still open in the middle.
+    wall_only = _open_cup(rng)[:4000]
+    assert measure(wall_only).dip == 1.0
+    assert size_mismatch(dataclasses.replace(cup, dip=0.5), "cup") == pytest.approx(
+        CATEGORY_DIPS["cup"][0] - DIP_ALLOWANCE - 0.5
+    )
 
 
 def test_measure_a_rotated_box_on_a_tilted_table() -> None:

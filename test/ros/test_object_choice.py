@@ -23,7 +23,7 @@ from voxafford_interfaces.srv import DetectAffordance
 from voxafford_ros.affordance_node import AffordanceNode
 
 TOPICS = ["/camera_0/points", "/camera_1/points", "/camera_2/points"]
-MUG, CAN = (0.55, 0.04), (0.36, 0.25)
+MUG, CUP = (0.55, 0.04), (0.36, 0.25)
 
 
 class Rig:
@@ -125,8 +125,8 @@ def _check_timings(reply) -> dict[str, float]:
 @pytest.mark.parametrize(
     ("query", "object_name", "xy"),
     [
-        ("grasp it", "cup", CAN),
-        ("grasp the cup", "", CAN),
+        ("grasp it", "cup", CUP),
+        ("grasp the cup", "", CUP),
         ("grasp the mug by its handle", "", MUG),
         ("grasp it", "mug", MUG),
     ],

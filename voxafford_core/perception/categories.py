@@ -5,11 +5,14 @@ The model knows the categories of the procedural shape generator it was trained 
 say which category a cluster is: its input is normalised to the unit sphere (the size is gone),
 its LLM reads the instruction only, and the category head of its point encoder's pretraining
 is not part of the checkpoint. A cluster's size is known, though, and it separates most
-categories: a mug's footprint with its handle, a bottle's height, a knife's flatness.
+categories: a mug's footprint with its handle, a bottle's height, a knife's flatness. Where
+sizes overlap, the shape of the top separates most of the rest: an open cup is low in the
+middle of its footprint, a fruit of the same size is highest there (:func:`centre_dip`).
 
-:func:`measure` gives a cluster's :class:`ObjectSize` (height above the table plane, and the
-long and short sides of its smallest footprint rectangle); :func:`size_mismatch` says how far
-that size is from a category's range in :data:`CATEGORY_SIZES` (0: consistent). The ranges are
+:func:`measure` gives a cluster's :class:`ObjectSize` (height above the table plane, the long
+and short sides of its smallest footprint rectangle, and the centre dip); :func:`size_mismatch`
+says how far that size is from a category's range in :data:`CATEGORY_SIZES` and
+:data:`CATEGORY_DIPS` (0: consistent). The ranges are
 the generator's; what the cameras see of an object can be smaller than the object (the far
 side hidden, the bottom cut with the table) and a little larger (noise, voxels), so a size is
 consistent with a category within :data:`LOWER_ALLOWANCE` below and :data:`UPPER_ALLOWANCE`
@@ -57,6 +60,41 @@ CATEGORY_SIZES: dict[str, tuple[tuple[float, float], ...]] = {
     "trashcan": ((0.252, 0.399), (0.200, 0.298), (0.200, 0.298)),
     "bed": ((0.500, 0.895), (1.950, 2.149), (0.954, 1.809)),
 }
+
+#: Each category's :func:`centre_dip` range: the extremes over 100 shapes per category from
+#: make_shape (default_rng(0)), 4000 surface points each. It tells apart categories of one size:
+#: an open cup (0.95 to 0.98) from a fruit (0.04 to 0.17), a bowl from a hat.
+CATEGORY_DIPS: dict[str, tuple[float, float]] = {
+    "mug": (0.94, 0.97),
+    "cup": (0.95, 0.98),
+    "bowl": (0.91, 0.96),
+    "bottle": (0.00, 0.01),
+    "knife": (0.03, 0.47),
+    "scissors": (0.09, 0.34),
+    "pan": (0.13, 0.97),
+    "ladle": (0.59, 0.78),
+    "fruit": (0.04, 0.17),
+    "vase": (0.08, 0.99),
+    "bag": (0.99, 1.00),
+    "laptop": (0.88, 0.94),
+    "door": (0.02, 0.19),
+    "faucet": (0.01, 0.10),
+    "chair": (0.42, 0.54),
+    "table": (0.00, 0.00),
+    "hat": (0.00, 0.02),
+    "earphone": (0.00, 0.01),
+    "keyboard": (0.00, 0.09),
+    "display": (0.04, 0.18),
+    "trashcan": (0.99, 0.99),
+    "bed": (0.00, 0.52),
+}
+#: Radius of the middle of a footprint that :func:`centre_dip` looks at, as a fraction of the
+#: footprint's short side (small enough that a mug's handle, which moves the footprint's centre
+#: off the body's axis, leaves it inside the rim).
+DIP_RADIUS: float = 0.15
+#: How far outside its category's range a measured dip may be, for what cameras see (a
+#: real bowl's inside bottom seen through its rim: 0.78 against the generator's 0.91).
+DIP_ALLOWANCE: float = 0.2
 
 #: What a cluster may lack of its object, as a factor on the lower end of each range (height,
 #: long side, short side): the table cut takes the bottom few millimetres, a hidden back side
@@ -108,6 +146,9 @@ class ObjectSize:
     height: float
     major: float
     minor: float
+    #: :func:`centre_dip` (0: the top is in the middle of the footprint, 1: open there); None:
+    #: not measured, and not compared with the categories' :data:`CATEGORY_DIPS`.
+    dip: float | None = None
 
     def as_tuple(self) -> tuple[float, float, float]:
         return (self.height, self.major, self.minor)
@@ -127,20 +168,54 @@ def _sides(xy: np.ndarray, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return along.max(axis=0) - along.min(axis=0), across.max(axis=0) - across.min(axis=0)
 
 
-def footprint(xy: np.ndarray) -> tuple[float, float]:
-    """Long and short side of the smallest-area rectangle around ``xy (N, 2)``: rotations in
-    3 degree steps over 90 degrees (a rectangle's sides repeat every 90), then 0.25 degree
-    steps around the best."""
-    if len(xy) == 0:
-        return 0.0, 0.0
-    xy = np.asarray(xy, dtype=np.float64)
+def _footprint_frame(xy: np.ndarray) -> tuple[float, float, float]:
+    """``(side along, side across, angle)`` of the smallest-area rectangle around ``xy``."""
     coarse = np.deg2rad(np.arange(0.0, 90.0, 3.0))
     a, b = _sides(xy, coarse)
     best = coarse[int(np.argmin(a * b))]
     fine = best + np.deg2rad(np.arange(-3.0, 3.01, 0.25))
     a, b = _sides(xy, fine)
     i = int(np.argmin(a * b))
-    return float(max(a[i], b[i])), float(min(a[i], b[i]))
+    return float(a[i]), float(b[i]), float(fine[i])
+
+
+def footprint(xy: np.ndarray) -> tuple[float, float]:
+    """Long and short side of the smallest-area rectangle around ``xy (N, 2)``: rotations in
+    3 degree steps over 90 degrees (a rectangle's sides repeat every 90), then 0.25 degree
+    steps around the best."""
+    if len(xy) == 0:
+        return 0.0, 0.0
+    a, b, _ = _footprint_frame(np.asarray(xy, dtype=np.float64))
+    return max(a, b), min(a, b)
+
+
+def centre_dip(heights: np.ndarray, xy: np.ndarray) -> float:
+    """How far below its top a cluster is in the middle of its footprint: ``1 - h_c / H``,
+    where ``H`` is the highest point and ``h_c`` the 90th percentile height of the points
+    within :data:`DIP_RADIUS` x the short side of the footprint rectangle's centre (1 when no
+    point is there). About 0 for a fruit or a bottle (the top is in the middle), about 1 for an
+    open cup or a bowl (the middle is the inside bottom, or hidden).
+
+    Args:
+        heights: ``(N,)`` heights above the table, metres.
+        xy: ``(N, 2)`` the same points' coordinates in the table plane.
+    """
+    top = float(np.max(heights)) if len(heights) else 0.0
+    if top <= 0.0:
+        return 0.0
+    xy = np.asarray(xy, dtype=np.float64)
+    xy = xy - xy.mean(axis=0)
+    a, b, angle = _footprint_frame(xy)
+    c, s = math.cos(angle), math.sin(angle)
+    along, across = xy[:, 0] * c + xy[:, 1] * s, xy[:, 1] * c - xy[:, 0] * s
+    centre = np.array(
+        [(along.max() + along.min()) / 2, (across.max() + across.min()) / 2], dtype=np.float64
+    )
+    offsets = np.stack([along, across], axis=1) - centre
+    near = np.einsum("ij,ij->i", offsets, offsets) <= (DIP_RADIUS * min(a, b)) ** 2
+    if not near.any():
+        return 1.0
+    return float(np.clip(1.0 - np.percentile(heights[near], 90) / top, 0.0, 1.0))
 
 
 def measure(
@@ -173,15 +248,19 @@ def measure(
     v = np.cross(normal, u)
     xy = pts @ np.stack([u, v], axis=1)
     major, minor = footprint(xy - xy.mean(axis=0))
-    return ObjectSize(max(height, 0.0) + voxel_size / 2, major + voxel_size, minor + voxel_size)
+    dip = centre_dip(pts @ normal + offset, xy)
+    return ObjectSize(
+        max(height, 0.0) + voxel_size / 2, major + voxel_size, minor + voxel_size, round(dip, 3)
+    )
 
 
 def size_mismatch(size: ObjectSize, category: str, *, allowances: bool = True) -> float:
     """How far ``size`` is from ``category``'s range: the largest factor by which a side falls
-    outside it, as a natural log (0: consistent; 0.1: about 10 % off).
+    outside it, as a natural log (0: consistent; 0.1: about 10 % off), or the amount by which
+    its ``dip`` falls outside :data:`CATEGORY_DIPS` (0.1: a tenth of the height), if larger.
 
-    With ``allowances`` (the default) the range is widened as :data:`LOWER_ALLOWANCE` and
-    :data:`UPPER_ALLOWANCE` say, for what cameras see of an object; without, it is the
+    With ``allowances`` (the default) the range is widened as :data:`LOWER_ALLOWANCE`,
+    :data:`UPPER_ALLOWANCE` and :data:`DIP_ALLOWANCE` say, for what cameras see of an object; without, it is the
     generator's range itself (for ranking clusters that are all consistent).
 
     Raises:
@@ -196,6 +275,11 @@ def size_mismatch(size: ObjectSize, category: str, *, allowances: bool = True) -
             lo, hi = lo * low_factor, hi * UPPER_ALLOWANCE + UPPER_MARGIN_M
         value = max(value, 1e-6)
         worst = max(worst, math.log(lo / value), math.log(value / hi))
+    if size.dip is not None:
+        lo, hi = CATEGORY_DIPS[category]
+        if allowances:
+            lo, hi = lo - DIP_ALLOWANCE, hi + DIP_ALLOWANCE
+        worst = max(worst, lo - size.dip, size.dip - hi)
     return worst
 
 

@@ -4,7 +4,7 @@ The scene is ray-cast analytically (no renderer needed): a table top at ``z = 0`
 frame (the robot stands on the table), the floor below it and the room's walls, the robot's base
 column, a mug (an
 open cylinder with a C-shaped handle) near the workspace centre, and clutter (a box, a ball and a
-can). Each camera is a pinhole depth camera in the ROS optical convention (``z`` forward, ``x``
+cup without a handle). Each camera is a pinhole depth camera in the ROS optical convention (``z`` forward, ``x``
 right, ``y`` down) whose cloud is organised row-major, ``(H * W, 3)`` float32 in the camera
 frame, with NaN where the sensor gives no depth, as a depth driver publishes it. Noise follows a
 time-of-flight camera: depth noise that grows with range, random dropouts and a few flying
@@ -122,10 +122,10 @@ def default_objects() -> dict[int, SceneObject]:
     )
     box = SceneObject(2, "box", (("box", (0.40, -0.30, 0.0), (0.49, -0.22, 0.05)),))
     ball = SceneObject(3, "ball", (("capsule", (0.70, 0.27, 0.032), (0.70, 0.27, 0.032), 0.032),))
-    can = SceneObject(
-        4, "can", (("tube", (0.36, 0.25, 0.0), 0.033, 0.12), ("disc", (0.36, 0.25, 0.12), 0.033))
+    cup = SceneObject(
+        4, "cup", (("tube", (0.36, 0.25, 0.0), 0.033, 0.12), ("disc", (0.36, 0.25, 0.006), 0.033))
     )
-    return {o.object_id: o for o in (mug, box, ball, can)}
+    return {o.object_id: o for o in (mug, box, ball, cup)}
 
 
 def default_camera_poses(target: Sequence[float] = (0.55, 0.0, 0.05)) -> list[np.ndarray]:

@@ -11,9 +11,10 @@
 4. ``--ablations``: stage 2 again from the same stage 1 with one thing changed
    (:data:`ABLATIONS`: ``no_fusion``, ``lora``), each in ``WORK/NAME``;
 5. the evaluation: open, closed and ood splits in full and partial view, the natural-language
-   held-out set, the real meshes' handle queries; ``WORK/results.md`` and ``WORK/results.json``
-   gather them, each beside the all-positive baseline, and the paired comparison of the model
-   with each ablation on the natural-language set.
+   held-out set, the real meshes' handle queries (an ablation: :data:`ABLATION_CELLS` and the
+   real meshes); ``WORK/results.md`` and ``WORK/results.json`` gather them, each beside the
+   all-positive baseline, and the paired comparison of the model with each ablation on the
+   natural-language set.
 
 Every step is skipped when its output exists and a stage interrupted part-way resumes from its
 last saved state, so the command picks up where it stopped. ``WORK/timings.json`` keeps each
@@ -51,6 +52,9 @@ ABLATIONS: dict[str, tuple[str, tuple[str, ...]]] = {
 }
 #: The cells each ablation is compared with the model on, instance by instance.
 COMPARED = ("natural_full", "natural_partial")
+#: The held-out cells an ablation is evaluated on (the model is evaluated on every cell): the
+#: compared ones, and the closed and ood splits in full view.
+ABLATION_CELLS = (*COMPARED, "closed_full", "ood_full")
 
 
 def ablation_model(name: str) -> Path:
@@ -153,15 +157,21 @@ def training_steps(work: Path, config: Path, *, ablations: Sequence[str] = ()) -
     return steps
 
 
-def evaluation_steps(work: Path, model: Path, name: str) -> list[Step]:
-    """The held-out cells of one checkpoint, each writing metrics and per-instance records."""
+def evaluation_steps(
+    work: Path, model: Path, name: str, only: Sequence[str] | None = None
+) -> list[Step]:
+    """The held-out cells of one checkpoint (all of them, or those named in ``only``, as
+    ``natural_full``), each writing metrics and per-instance records, and the real meshes."""
     data, out = work / "data" / "eval", work / "results"
     steps = []
     cells = [(s, v, None) for s in SPLITS for v in VIEWS] + [
         ("closed", v, "natural") for v in VIEWS
     ]
     for split, view, queries in cells:
-        cell = f"{name}_{'natural' if queries else split}_{view}"
+        key = f"{'natural' if queries else split}_{view}"
+        if only is not None and key not in only:
+            continue
+        cell = f"{name}_{key}"
         argv = ["--checkpoint", str(model), "--data", str(data), "--split", split]
         argv += ["--view", view, "--out", str(out / f"{cell}.json")]
         argv += ["--records", str(out / f"{cell}.jsonl"), "--renders", str(out / "renders" / cell)]
@@ -260,7 +270,10 @@ def summarise(work: Path, names: Sequence[str]) -> dict:
         cells += [(f"natural_{v}", f"natural-language queries, {v} view") for v in VIEWS]
         summary[name] = {}
         for key, label in cells:
-            metrics = json.loads((out / f"{name}_{key}.json").read_text())
+            path = out / f"{name}_{key}.json"
+            if name != names[0] and not path.exists():
+                continue  # an ablation is evaluated on ABLATION_CELLS only
+            metrics = json.loads(path.read_text())
             summary[name][key] = {
                 "mIoU_i": metrics["instance"]["mIoU"],
                 "all_positive_mIoU_i": metrics["all_positive"]["instance"]["mIoU"],
@@ -338,7 +351,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     names = ["model", *args.ablations]
     steps = evaluation_steps(work, work / MODEL, "model")
     for name in args.ablations:
-        steps += evaluation_steps(work, work / ablation_model(name), name)
+        steps += evaluation_steps(work, work / ablation_model(name), name, ABLATION_CELLS)
     run_steps(steps, timings)
     records = work / "results"
     for name in args.ablations:

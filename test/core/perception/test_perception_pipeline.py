@@ -122,7 +122,7 @@ def test_synthetic_scene_finds_the_mug() -> None:
     scene = render_scene(width=320, height=288, seed=1)
     result = PerceptionPipeline(PerceptionConfig(), scene.calibration).process(scene.clouds)
     assert result.success, result.message
-    assert len(result.clusters) == 4  # mug, box, ball, can
+    assert len(result.clusters) == 4  # mug, box, ball, cup
     truth = scene.object_points_base(scene.target_id)
     np.testing.assert_allclose(
         result.object_points.mean(axis=0)[:2], truth.mean(axis=0)[:2], atol=0.01

@@ -29,6 +29,19 @@ def test_recipe_trains_on_seed_1_and_evaluates_on_seed_1000_only(tmp_path):
             assert Path(_arg(step, "--data")) == Path(_arg(held_out, "--out"))
 
 
+def test_the_model_is_evaluated_on_every_cell_an_ablation_on_the_compared_ones(tmp_path):
+    every = reproduce.evaluation_steps(tmp_path, tmp_path / reproduce.MODEL, "model")
+    some = reproduce.evaluation_steps(
+        tmp_path, tmp_path / "lora", "lora", reproduce.ABLATION_CELLS
+    )
+    assert len(every) == len(reproduce.SPLITS) * len(reproduce.VIEWS) + 2 + 1  # + real meshes
+    outputs = sorted(s.output.name for s in some)
+    assert outputs == sorted(
+        [f"lora_{c}.json" for c in reproduce.ABLATION_CELLS] + ["lora_real_handles.json"]
+    )
+    assert set(reproduce.COMPARED) <= set(reproduce.ABLATION_CELLS)
+
+
 def test_recipe_continues_stage_1_then_runs_stage_2_and_the_ablation_from_the_same_stage_1(
     tmp_path,
 ):
@@ -149,6 +162,8 @@ def test_summary_puts_every_figure_beside_the_all_positive_baseline(tmp_path):
     real = {"mean_iou": 0.5, "all_positive_iou": 0.25, "meshes": [{}, {}, {}]}
     for name in ("model", "lora"):
         for k, cell in enumerate(cells):
+            if name == "lora" and cell not in reproduce.ABLATION_CELLS:
+                continue  # an ablation is evaluated on fewer cells
             metrics = _metrics(40.0 + k, 30.0, 10.0 + k, 5.0)
             (out / f"{name}_{cell}.json").write_text(json.dumps(metrics))
         (out / f"{name}_real_handles.json").write_text(json.dumps(real))
@@ -163,6 +178,7 @@ def test_summary_puts_every_figure_beside_the_all_positive_baseline(tmp_path):
         "mIoU_c": 10.0 + len(cells) - 1,
         "all_positive_mIoU_c": 5.0,
     }
+    assert set(summary["lora"]) == {*reproduce.ABLATION_CELLS, "real_handles"}
     table = (tmp_path / "results.md").read_text()
     assert "| open-set, full view | 40.00 | 30.00 | +10.00 | 10.00 | 5.00 |" in table
     assert "| natural-language queries, partial view | 47.00 | 30.00 | +17.00 |" in table
