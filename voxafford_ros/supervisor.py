@@ -118,6 +118,19 @@ class NodeProcesses:
         return codes
 
 
+def _demo_cloud_age_s() -> float:
+    """affordance_node's ``perception.max_cloud_age_s`` in the demo system (config/demo.yaml,
+    else the default)."""
+    import yaml
+
+    from voxafford_core.perception.config import PerceptionConfig
+
+    section = yaml.safe_load((config_dir() / "demo.yaml").read_text()) or {}
+    params = section.get("affordance_node", {}).get("ros__parameters", {})
+    age = params.get("perception", {}).get("max_cloud_age_s")
+    return float(age) if age is not None else PerceptionConfig().max_cloud_age_s
+
+
 class SimPickSession:
     """sim_node + affordance_node + grasp_node as processes, and a client node to drive them.
 
@@ -147,6 +160,8 @@ class SimPickSession:
         from voxafford_interfaces.srv import DetectAffordance, Pick, ResetScene
 
         self.out_dir = Path(out_dir)
+        #: After a reset, how long until a cloud rendered before it is too old to be fused.
+        self.stale_after_s = _demo_cloud_age_s() + 0.1
         self.procs = NodeProcesses(self.out_dir)
         self.latest: dict[str, object] = {}
         calibration = self.out_dir / "cameras.yaml"
@@ -224,6 +239,13 @@ class SimPickSession:
         request = ResetScene.Request(object=object, seed=seed, **fields)
         reply = self.call(self._reset, request, timeout_s)
         self.latest.clear()
+        if reply.success:
+            # A cloud rendered just before the reset shows the old scene (the arm where the last
+            # pick left it, holding the last object up) and stays younger than affordance_node's
+            # max_cloud_age_s for a while: wait until every such cloud is stale.
+            deadline = time.monotonic() + self.stale_after_s
+            while time.monotonic() < deadline:
+                self.executor.spin_once(timeout_sec=0.05)
         return reply
 
     def wait_for_clouds(self, timeout_s: float = 60.0) -> bool:

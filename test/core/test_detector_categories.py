@@ -75,8 +75,8 @@ def test_the_top_tells_an_open_cup_from_a_fruit_of_its_size() -> None:
     assert "cup" in consistent_categories(cup) and "fruit" not in consistent_categories(cup)
     assert "fruit" in consistent_categories(ball) and "cup" not in consistent_categories(ball)
     # A cup whose inside the cameras cannot see is still open in the middle.
-    wall_only = _open_cup(rng)[:4000]
-    assert measure(wall_only).dip == 1.0
+    wall_only = measure(_open_cup(rng)[:4000])
+    assert wall_only.dip == 1.0 and "fruit" not in consistent_categories(wall_only)
     assert size_mismatch(dataclasses.replace(cup, dip=0.5), "cup") == pytest.approx(
         CATEGORY_DIPS["cup"][0] - DIP_ALLOWANCE - 0.5
     )

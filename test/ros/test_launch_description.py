@@ -465,3 +465,19 @@ def test_the_demo_connects_grasp_node_to_the_simulator_as_sim_node_says() -> Non
     defaults = GraspNodeConfig()
     assert defaults.ground_truth_topic == "" and defaults.arm.result_topic == ""
     assert defaults.arm.gripper_result_topic == ""
+
+
+def test_a_pick_session_waits_out_the_clouds_of_the_scene_before_a_reset(
+    monkeypatch, tmp_path
+) -> None:
+    # The simulated cameras' clouds stay fresh for the demo's max_cloud_age_s: after a reset a
+    # session waits that long, so no detection fuses a cloud of the old scene.
+    from voxafford_core.perception.config import PerceptionConfig
+    from voxafford_ros import supervisor
+
+    demo = yaml.safe_load((supervisor.config_dir() / "demo.yaml").read_text())
+    age = demo["affordance_node"]["ros__parameters"]["perception"]["max_cloud_age_s"]
+    assert supervisor._demo_cloud_age_s() == pytest.approx(age)
+    (tmp_path / "demo.yaml").write_text("affordance_node:\n  ros__parameters: {}\n")
+    monkeypatch.setattr(supervisor, "config_dir", lambda: tmp_path)
+    assert supervisor._demo_cloud_age_s() == PerceptionConfig().max_cloud_age_s

@@ -94,7 +94,7 @@ CATEGORY_DIPS: dict[str, tuple[float, float]] = {
 DIP_RADIUS: float = 0.15
 #: How far outside its category's range a measured dip may be, for what cameras see (a
 #: real bowl's inside bottom seen through its rim: 0.78 against the generator's 0.91).
-DIP_ALLOWANCE: float = 0.2
+DIP_ALLOWANCE: float = 0.25
 
 #: What a cluster may lack of its object, as a factor on the lower end of each range (height,
 #: long side, short side): the table cut takes the bottom few millimetres, a hidden back side
@@ -192,9 +192,9 @@ def footprint(xy: np.ndarray) -> tuple[float, float]:
 def centre_dip(heights: np.ndarray, xy: np.ndarray) -> float:
     """How far below its top a cluster is in the middle of its footprint: ``1 - h_c / H``,
     where ``H`` is the highest point and ``h_c`` the 90th percentile height of the points
-    within :data:`DIP_RADIUS` x the short side of the footprint rectangle's centre (1 when no
-    point is there). About 0 for a fruit or a bottle (the top is in the middle), about 1 for an
-    open cup or a bowl (the middle is the inside bottom, or hidden).
+    within :data:`DIP_RADIUS` x the short side of the footprint rectangle's centre, 1 when no
+    point is there (the cameras rarely see a cup's inside bottom through its rim). About 0 for
+    a fruit or a bottle (the top is in the middle), about 1 for an open cup or a bowl.
 
     Args:
         heights: ``(N,)`` heights above the table, metres.
