@@ -130,7 +130,8 @@ def _box(lo: tuple[float, float, float], hi: tuple[float, float, float], step: f
 def _open_box(lo: tuple[float, float, float], hi: tuple[float, float, float]):
     """The walls and the bottom of a box, open at the top (a container)."""
     grid = _box(lo, hi)
-    on_wall = np.isclose(grid[:, :2], lo[:2], atol=1e-6) | np.isclose(grid[:, :2], hi[:2], atol=1e-6)
+    xy = grid[:, :2]
+    on_wall = np.isclose(xy, lo[:2], atol=1e-6) | np.isclose(xy, hi[:2], atol=1e-6)
     return grid[on_wall.any(axis=1) | np.isclose(grid[:, 2], lo[2], atol=1e-6)]
 
 
@@ -162,7 +163,7 @@ def test_a_cup_and_a_fruit_of_one_size_are_told_apart_by_their_tops() -> None:
 
     rng = np.random.default_rng(0)
     d = rng.normal(size=(3000, 3))
-    fruit = (d / np.linalg.norm(d, axis=1, keepdims=True) * 0.036 + [0.3, 0.0, 0.036])
+    fruit = d / np.linalg.norm(d, axis=1, keepdims=True) * 0.036 + [0.3, 0.0, 0.036]
     cup = _open_box((0.0, 0.0, 0.0), (0.07, 0.07, 0.08))
     clusters = [cup, fruit.astype(np.float32)]
     # Both the footprint and the height of each fit either category; the perception's default

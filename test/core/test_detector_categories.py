@@ -11,8 +11,8 @@ from voxafford_core.data.shapes import CATEGORIES, make_shape
 from voxafford_core.perception.categories import (
     CATEGORY_DIPS,
     CATEGORY_SIZES,
-    DIP_ALLOWANCE,
     CATEGORY_WORDS,
+    DIP_ALLOWANCE,
     QUERY_WORDS,
     ObjectSize,
     consistent_categories,

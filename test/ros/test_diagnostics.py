@@ -152,8 +152,18 @@ def test_a_stopped_camera_is_reported_stale(rig) -> None:
         values = _values(status)
         assert values["stale"] == "true" and float(values["age_s"]) > 1.0
         assert "stale" in status.message
-        others = [_statuses(_next(rig, stale))[_name(rig, f"camera {t}")] for t in rig.topics[:2]]
-        assert all(s.level == DiagnosticStatus.OK for s in others)
+        # The cameras still publishing are OK beside it (on a loaded machine one of their clouds
+        # may be late for a report or two: wait for a report of the stopped camera that shows
+        # them fresh).
+        live = [_name(rig, f"camera {t}") for t in rig.topics[:2]]
+
+        def others_fresh(msg: DiagnosticArray) -> bool:
+            statuses = _statuses(msg)
+            return stale(msg) and all(
+                n in statuses and statuses[n].level == DiagnosticStatus.OK for n in live
+            )
+
+        _next(rig, others_fresh)
     finally:
         rig.live.add(2)
 

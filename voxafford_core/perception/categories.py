@@ -260,8 +260,8 @@ def size_mismatch(size: ObjectSize, category: str, *, allowances: bool = True) -
     its ``dip`` falls outside :data:`CATEGORY_DIPS` (0.1: a tenth of the height), if larger.
 
     With ``allowances`` (the default) the range is widened as :data:`LOWER_ALLOWANCE`,
-    :data:`UPPER_ALLOWANCE` and :data:`DIP_ALLOWANCE` say, for what cameras see of an object; without, it is the
-    generator's range itself (for ranking clusters that are all consistent).
+    :data:`UPPER_ALLOWANCE` and :data:`DIP_ALLOWANCE` say, for what cameras see of an object;
+    without, it is the generator's range itself (for ranking clusters that are all consistent).
 
     Raises:
         ValueError: an unknown category.

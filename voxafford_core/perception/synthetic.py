@@ -2,13 +2,12 @@
 
 The scene is ray-cast analytically (no renderer needed): a table top at ``z = 0`` of the base
 frame (the robot stands on the table), the floor below it and the room's walls, the robot's base
-column, a mug (an
-open cylinder with a C-shaped handle) near the workspace centre, and clutter (a box, a ball and a
-cup without a handle). Each camera is a pinhole depth camera in the ROS optical convention (``z`` forward, ``x``
-right, ``y`` down) whose cloud is organised row-major, ``(H * W, 3)`` float32 in the camera
-frame, with NaN where the sensor gives no depth, as a depth driver publishes it. Noise follows a
-time-of-flight camera: depth noise that grows with range, random dropouts and a few flying
-pixels in front of surfaces.
+column, a mug (an open cylinder with a C-shaped handle) near the workspace centre, and clutter
+(a box, a ball and a cup without a handle). Each camera is a pinhole depth camera in the ROS
+optical convention (``z`` forward, ``x`` right, ``y`` down) whose cloud is organised row-major,
+``(H * W, 3)`` float32 in the camera frame, with NaN where the sensor gives no depth, as a depth
+driver publishes it. Noise follows a time-of-flight camera: depth noise that grows with range,
+random dropouts and a few flying pixels in front of surfaces.
 
 Every pixel carries a ground-truth label: :data:`LABEL_NONE` (no return), :data:`LABEL_BACKGROUND`
 (table, floor, robot), :data:`LABEL_NOISE` (a flying pixel), or the object's id ``1..``.

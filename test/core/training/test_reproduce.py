@@ -31,9 +31,7 @@ def test_recipe_trains_on_seed_1_and_evaluates_on_seed_1000_only(tmp_path):
 
 def test_the_model_is_evaluated_on_every_cell_an_ablation_on_the_compared_ones(tmp_path):
     every = reproduce.evaluation_steps(tmp_path, tmp_path / reproduce.MODEL, "model")
-    some = reproduce.evaluation_steps(
-        tmp_path, tmp_path / "lora", "lora", reproduce.ABLATION_CELLS
-    )
+    some = reproduce.evaluation_steps(tmp_path, tmp_path / "lora", "lora", reproduce.ABLATION_CELLS)
     assert len(every) == len(reproduce.SPLITS) * len(reproduce.VIEWS) + 2 + 1  # + real meshes
     outputs = sorted(s.output.name for s in some)
     assert outputs == sorted(
