@@ -28,7 +28,7 @@ from typing import Any
 import yaml
 from ament_index_python.packages import get_package_prefix
 
-from voxafford_ros.system import PACKAGE, SYSTEMS, System, config_dir, nested
+from voxafford_ros.system import PACKAGE, SYSTEMS, System, config_dir, flatten, nested
 
 
 def executable(name: str, package: str = PACKAGE) -> str:
@@ -118,17 +118,14 @@ class NodeProcesses:
         return codes
 
 
-def _demo_cloud_age_s() -> float:
-    """affordance_node's ``perception.max_cloud_age_s`` in the demo system (config/demo.yaml,
-    else the default)."""
-    import yaml
-
-    from voxafford_core.perception.config import PerceptionConfig
-
-    section = yaml.safe_load((config_dir() / "demo.yaml").read_text()) or {}
-    params = section.get("affordance_node", {}).get("ros__parameters", {})
-    age = params.get("perception", {}).get("max_cloud_age_s")
-    return float(age) if age is not None else PerceptionConfig().max_cloud_age_s
+def file_parameter(system: System, node: str, name: str, default: Any) -> Any:
+    """Parameter ``name`` (dotted) of ``node`` as the system's parameter files set it (later
+    files win), ``default`` when none does."""
+    value = default
+    for file in system.node(node).params_files:
+        section = yaml.safe_load((config_dir() / file).read_text()) or {}
+        value = flatten(section.get(node, {}).get("ros__parameters", {})).get(name, value)
+    return value
 
 
 class SimPickSession:
@@ -157,11 +154,10 @@ class SimPickSession:
         from sensor_msgs.msg import PointCloud2
         from std_msgs.msg import String
 
+        from voxafford_core.perception.config import PerceptionConfig
         from voxafford_interfaces.srv import DetectAffordance, Pick, ResetScene
 
         self.out_dir = Path(out_dir)
-        #: After a reset, how long until a cloud rendered before it is too old to be fused.
-        self.stale_after_s = _demo_cloud_age_s() + 0.1
         self.procs = NodeProcesses(self.out_dir)
         self.latest: dict[str, object] = {}
         calibration = self.out_dir / "cameras.yaml"
@@ -189,6 +185,18 @@ class SimPickSession:
             DetectAffordance, "/sim_node/ground_truth_affordance"
         )
         system = SYSTEMS["demo"]  # what `ros2 launch voxafford_ros demo.launch.py` starts
+        #: After a reset, how long until a cloud rendered before it is too old to be fused.
+        self.stale_after_s = (
+            float(
+                file_parameter(
+                    system,
+                    "affordance_node",
+                    "perception.max_cloud_age_s",
+                    PerceptionConfig().max_cloud_age_s,
+                )
+            )
+            + 0.1
+        )
         values = system.argument_values(
             {
                 "object": object,

@@ -471,13 +471,19 @@ def test_a_pick_session_waits_out_the_clouds_of_the_scene_before_a_reset(
     monkeypatch, tmp_path
 ) -> None:
     # The simulated cameras' clouds stay fresh for the demo's max_cloud_age_s: after a reset a
-    # session waits that long, so no detection fuses a cloud of the old scene.
-    from voxafford_core.perception.config import PerceptionConfig
+    # session waits that long, so no detection fuses a cloud of the old scene. The age is what
+    # the demo's parameter files give affordance_node, the later file winning.
     from voxafford_ros import supervisor
 
     demo = yaml.safe_load((supervisor.config_dir() / "demo.yaml").read_text())
     age = demo["affordance_node"]["ros__parameters"]["perception"]["max_cloud_age_s"]
-    assert supervisor._demo_cloud_age_s() == pytest.approx(age)
-    (tmp_path / "demo.yaml").write_text("affordance_node:\n  ros__parameters: {}\n")
+    system, name = SYSTEMS["demo"], "perception.max_cloud_age_s"
+    assert supervisor.file_parameter(system, "affordance_node", name, 0.0) == pytest.approx(age)
     monkeypatch.setattr(supervisor, "config_dir", lambda: tmp_path)
-    assert supervisor._demo_cloud_age_s() == PerceptionConfig().max_cloud_age_s
+    (tmp_path / "affordance.yaml").write_text(
+        "affordance_node:\n  ros__parameters:\n    perception:\n      max_cloud_age_s: 0.75\n"
+    )
+    (tmp_path / "demo.yaml").write_text("affordance_node:\n  ros__parameters: {}\n")
+    assert supervisor.file_parameter(system, "affordance_node", name, 9.0) == 0.75
+    (tmp_path / "affordance.yaml").write_text("affordance_node:\n  ros__parameters: {}\n")
+    assert supervisor.file_parameter(system, "affordance_node", name, 9.0) == 9.0

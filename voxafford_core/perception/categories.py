@@ -189,7 +189,9 @@ def footprint(xy: np.ndarray) -> tuple[float, float]:
     return max(a, b), min(a, b)
 
 
-def centre_dip(heights: np.ndarray, xy: np.ndarray) -> float:
+def centre_dip(
+    heights: np.ndarray, xy: np.ndarray, frame: tuple[float, float, float] | None = None
+) -> float:
     """How far below its top a cluster is in the middle of its footprint: ``1 - h_c / H``,
     where ``H`` is the highest point and ``h_c`` the 90th percentile height of the points
     within :data:`DIP_RADIUS` x the short side of the footprint rectangle's centre, 1 when no
@@ -198,14 +200,15 @@ def centre_dip(heights: np.ndarray, xy: np.ndarray) -> float:
 
     Args:
         heights: ``(N,)`` heights above the table, metres.
-        xy: ``(N, 2)`` the same points' coordinates in the table plane.
+        xy: ``(N, 2)`` the same points' coordinates in the table plane, centred on their mean.
+        frame: the footprint rectangle of ``xy`` as ``_footprint_frame`` gives it, when the
+            caller has it already.
     """
     top = float(np.max(heights)) if len(heights) else 0.0
     if top <= 0.0:
         return 0.0
     xy = np.asarray(xy, dtype=np.float64)
-    xy = xy - xy.mean(axis=0)
-    a, b, angle = _footprint_frame(xy)
+    a, b, angle = frame if frame is not None else _footprint_frame(xy)
     c, s = math.cos(angle), math.sin(angle)
     along, across = xy[:, 0] * c + xy[:, 1] * s, xy[:, 1] * c - xy[:, 0] * s
     centre = np.array(
@@ -247,8 +250,10 @@ def measure(
     u /= np.linalg.norm(u)
     v = np.cross(normal, u)
     xy = pts @ np.stack([u, v], axis=1)
-    major, minor = footprint(xy - xy.mean(axis=0))
-    dip = centre_dip(pts @ normal + offset, xy)
+    xy -= xy.mean(axis=0)
+    frame = _footprint_frame(xy)  # one rotation search for the sides and the dip
+    major, minor = max(frame[:2]), min(frame[:2])
+    dip = centre_dip(pts @ normal + offset, xy, frame)
     return ObjectSize(
         max(height, 0.0) + voxel_size / 2, major + voxel_size, minor + voxel_size, round(dip, 3)
     )
