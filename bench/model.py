@@ -13,7 +13,8 @@ slows every variant alike, it times:
 - ``floor``: a bare chain of the LLM's own linear layers (every layer's q, k, v, o, gate, up,
   down weights, LoRA left out) over as many tokens as the query has, float32, and bf16 where
   the CPU multiplies bf16 in hardware;
-- ``set_scene`` and its parts.
+- ``set_scene`` and its parts, the voxel encoder both as run (inside the occupied box) and on
+  the dense grid (``voxel_dense``, its reference).
 
 Prints a table, then as the last line one JSON object with ``query_ms``, ``set_scene_ms``,
 ``query_vs_floor`` (at 2048 points, ``--report-points``), the precision used, every size's
@@ -127,6 +128,7 @@ def scene_parts(pred: AffordancePredictor, pts: np.ndarray) -> dict[str, Callabl
         "resample": lambda: pred._resample(full),
         "nearest_map": lambda: nearest_neighbor_map(full, sampled),
         "voxel_encoder": lambda: model.voxel_encoder(occ),
+        "voxel_dense": lambda: model.voxel_encoder.forward_dense(occ),
         "fusion_prepare": lambda: model.fusion.prepare(feats, occ),
         "point_backbone": lambda: model.point_backbone(normed),
     }
@@ -197,6 +199,9 @@ def main() -> None:
             row["query_vs_floor"] = round(t_n.med("query") / t_n.med("floor_fp32"), 2)
             row["query_plain_vs_floor"] = round(t_n.med("query_plain") / t_n.med("floor_fp32"), 2)
             row["query_vs_plain"] = round(t_n.med("query") / t_n.med("query_plain"), 3)
+            row["voxel_boxed_vs_dense"] = round(
+                t_n.med("voxel_encoder") / t_n.med("voxel_dense"), 2
+            )
             if "floor_bf16" in t_n.wall:
                 row["query_vs_floor_bf16"] = round(t_n.med("query") / t_n.med("floor_bf16"), 2)
             sizes[n] = row
@@ -213,7 +218,8 @@ def main() -> None:
     )
     print(f"  {'points':>6} {'stage':<16} {'median ms':>10} {'min ms':>9} {'cpu ms':>9}")
     stages = ("query", "query_plain", "query_repeat", "query_batch8", *floors, "set_scene")
-    stages += ("resample", "nearest_map", "voxel_encoder", "fusion_prepare", "point_backbone")
+    stages += ("resample", "nearest_map", "voxel_encoder", "voxel_dense", "fusion_prepare")
+    stages += ("point_backbone",)
     for n in args.points:
         for name in stages:
             key = f"{n}:{name}"
@@ -225,7 +231,8 @@ def main() -> None:
         r = sizes[n]
         print(
             f"  {n:>6} ratios: query/floor {r['query_vs_floor']}, plain/floor "
-            f"{r['query_plain_vs_floor']}, query/plain {r['query_vs_plain']}"
+            f"{r['query_plain_vs_floor']}, query/plain {r['query_vs_plain']}, voxel encoder "
+            f"boxed/dense {r['voxel_boxed_vs_dense']}"
         )
     print(f"  peak RSS {rss:.0f} MB")
     report = sizes.get(args.report_points, sizes[args.points[0]])

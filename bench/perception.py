@@ -187,10 +187,17 @@ def stats(values: list[float]) -> tuple[float, float]:
     return float(np.median(values)), float(np.percentile(values, 95))
 
 
-def service_latency(scene, repeats: int) -> tuple[float, float, str]:
-    """Median query-to-reply ms of ``~/detect_affordance`` (client to reply, over DDS) and the
-    node's own median total, with the shipped model (the untrained ``small`` preset, same
-    architecture and cost, when no model is shipped yet)."""
+SERVICE_QUERIES = ("grasp it by the handle", "grasp the mug by its handle")
+NEW_QUERY = "new query"  # the first query again, its affordance tokens not cached
+
+
+def service_latency(scene, repeats: int) -> tuple[dict[str, dict[str, float]], str]:
+    """Per query of :data:`SERVICE_QUERIES` (no object named, the mug named; asked before, so
+    their affordance tokens come from the predictor's cache) and :data:`NEW_QUERY` (the first
+    with the cache bypassed: the LLM runs as for a query never asked): the median
+    query-to-reply ms of ``~/detect_affordance`` (client to reply, over DDS) as
+    ``"round_trip"`` and the median of each stage the node reports, with the shipped model (the
+    untrained ``small`` preset, same architecture and cost, when no model is shipped yet)."""
     import threading
 
     import rclpy
@@ -236,24 +243,36 @@ def service_latency(scene, repeats: int) -> tuple[float, float, str]:
                 time.sleep(0.01)
             pub.publish(create_cloud(scene.clouds[frame], frame_id=frame, stamp=now))
             time.sleep(0.3)
-        round_trip, server = [], []
+        cache_size = predictor.token_cache_size
+        samples: dict[str, dict[str, list[float]]] = {q: {} for q in (*SERVICE_QUERIES, NEW_QUERY)}
         for k in range(repeats + 1):
-            t0 = time.perf_counter()
-            future = client.call_async(DetectAffordance.Request(query="grasp it by the handle"))
-            while not future.done():
-                time.sleep(0.001)
-            reply = future.result()
-            if not reply.success:
-                raise SystemExit(f"detect_affordance failed in the benchmark: {reply.message}")
-            if k:  # the first call warms up
-                round_trip.append((time.perf_counter() - t0) * 1e3)
-                server.append(next(t.ms for t in reply.timings if t.stage == "total"))
+            for name in samples:  # interleaved, so that load slows every variant alike
+                query = SERVICE_QUERIES[0] if name == NEW_QUERY else name
+                # A cache of size 0 is bypassed (not emptied): the LLM runs for this call only.
+                predictor.token_cache_size = 0 if name == NEW_QUERY else cache_size
+                t0 = time.perf_counter()
+                future = client.call_async(DetectAffordance.Request(query=query))
+                answered = threading.Event()
+                future.add_done_callback(lambda _, done=answered: done.set())
+                answered.wait()  # no polling loop that competes with the node for the GIL
+                reply = future.result()
+                if not reply.success:
+                    raise SystemExit(f"detect_affordance failed in the benchmark: {reply.message}")
+                if k:  # the first round warms up
+                    table = samples[name]
+                    table.setdefault("round_trip", []).append((time.perf_counter() - t0) * 1e3)
+                    for t in reply.timings:
+                        table.setdefault(t.stage, []).append(t.ms)
     finally:
         executor.shutdown(timeout_sec=5)
         node.destroy_node()
         client_node.destroy_node()
         context.try_shutdown()
-    return float(np.median(round_trip)), float(np.median(server)), model
+    medians = {
+        q: {stage: float(np.median(v)) for stage, v in table.items()}
+        for q, table in samples.items()
+    }
+    return medians, model
 
 
 def main() -> None:
@@ -331,13 +350,24 @@ def main() -> None:
         "equal-work Open3D / ours by stage: "
         + ", ".join(f"{k} {v:.2f}x" for k, v in stage_ratios.items())
     )
-    service_ms, server_ms = None, None
+    service: dict[str, dict[str, float]] = {}
     if args.service_repeats > 0:
-        service_ms, server_ms, model = service_latency(scene, args.service_repeats)
-        print(
-            f"detect_affordance ({model}): query to reply {service_ms:.1f} ms median, of which "
-            f"{server_ms:.1f} ms in the node (perception + set_scene + query)"
-        )
+        service, model = service_latency(scene, args.service_repeats)
+        for query, stages in service.items():
+            perception = sum(v for k, v in stages.items() if k.startswith("perception_"))
+            shown = ("choose_object", "set_scene", "query", "reply")
+            parts = ", ".join(
+                [f"perception {perception:.1f}"]
+                + [f"{k} {stages[k]:.1f}" for k in shown if k in stages]
+            )
+            print(
+                f"detect_affordance ({model}) {query!r}: query to reply "
+                f"{stages['round_trip']:.1f} ms median, {stages['total']:.1f} ms in the node "
+                f"({parts})"
+            )
+    first = service.get(SERVICE_QUERIES[0], {})
+    named = service.get(SERVICE_QUERIES[1], {})
+    new = service.get(NEW_QUERY, {})
     print(
         json.dumps(
             {
@@ -359,8 +389,14 @@ def main() -> None:
                 "naive_precision": round(p_naive, 3),
                 "naive_recall": round(r_naive, 3),
                 "points": n_points,
-                "service_ms": None if service_ms is None else round(service_ms, 1),
-                "service_node_ms": None if server_ms is None else round(server_ms, 1),
+                "service_ms": round(first["round_trip"], 1) if first else None,
+                "service_node_ms": round(first["total"], 1) if first else None,
+                "service_named_ms": round(named["round_trip"], 1) if named else None,
+                "service_named_node_ms": round(named["total"], 1) if named else None,
+                "service_new_query_ms": round(new["round_trip"], 1) if new else None,
+                "service_stages_ms": {
+                    q: {k: round(v, 2) for k, v in stages.items()} for q, stages in service.items()
+                },
             }
         )
     )

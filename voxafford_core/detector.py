@@ -216,6 +216,13 @@ class DetectorConfig:
         "(steadier masks, this many times the model time; AffordancePredictor.samplings)",
     )
     max_query_length: int = param(300, description="Longest accepted query, characters")
+    blas_threads: int = param(
+        1,
+        description="Threads of NumPy's BLAS (OpenBLAS) in this process; 0: leave them as they "
+        "are. After each product its idle threads keep spinning for a while, which on a few "
+        "cores slows the model's torch threads that run next (set_scene about 1.5x here); the "
+        "perception's products are small enough for one",
+    )
     perception: PerceptionConfig = param(
         factory=PerceptionConfig, description="Perception front end"
     )
@@ -229,6 +236,10 @@ class DetectorConfig:
             )
         if self.samplings < 1:
             raise ValueError(f"DetectorConfig.samplings must be >= 1, got {self.samplings}")
+        if self.blas_threads < 0:
+            raise ValueError(
+                f"DetectorConfig.blas_threads must be >= 0 (0: unchanged), got {self.blas_threads}"
+            )
         if self.max_query_length < 1:
             raise ValueError(
                 f"DetectorConfig.max_query_length must be >= 1, got {self.max_query_length}"
@@ -291,6 +302,14 @@ class Detection:
 MODEL_FIELDS = ("checkpoint", "preset", "device", "dtype")
 
 
+def limit_blas_threads(threads: int) -> None:
+    """Cap NumPy's BLAS at ``threads`` threads for the whole process (torch's own BLAS is not
+    touched: it is linked into torch and runs on torch's threads)."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=threads, user_api="blas")
+
+
 def load_predictor(config: DetectorConfig):
     """The predictor ``config`` asks for (a checkpoint, the shipped default, or a preset)."""
     import torch
@@ -314,6 +333,8 @@ class AffordanceDetector:
         self.config = config
         self.pipeline = PerceptionPipeline(config.perception, calibration)
         self.predictor = predictor if predictor is not None else load_predictor(config)
+        if config.blas_threads:
+            limit_blas_threads(config.blas_threads)
 
     def reconfigured(self, config: DetectorConfig) -> AffordanceDetector:
         """A detector for ``config`` that keeps what the change leaves alone.

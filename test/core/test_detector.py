@@ -203,3 +203,21 @@ def test_joined_clusters_become_one_target_with_its_raw_points() -> None:
     assert "clusters [0, 2] joined" in joined.message
     with pytest.raises(ValueError, match="not all among the 3 clusters"):
         result.with_merged((0, 5))
+
+
+def test_blas_threads_cap_numpy_blas_and_reject_negatives(scene, detector):
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    def blas_threads() -> set[int]:
+        return {p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"}
+
+    predictor = detector.predictor
+    with threadpool_limits(limits=2, user_api="blas"):  # restored afterwards
+        assert blas_threads() == {2}
+        AffordanceDetector(DetectorConfig(blas_threads=1), predictor, scene.calibration)
+        assert blas_threads() == {1}
+        threadpool_limits(limits=2, user_api="blas")
+        AffordanceDetector(DetectorConfig(blas_threads=0), predictor, scene.calibration)
+        assert blas_threads() == {2}
+    with pytest.raises(ValueError, match="blas_threads"):
+        DetectorConfig(blas_threads=-1)

@@ -9,6 +9,7 @@ SiLU. ``3DVQVAE.bin`` holds the whole VQVAE under ``Encoder.*``, ``Decoder.*`` a
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -29,14 +30,18 @@ class Conv3d(nn.Conv3d):
     """
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.run(x, self.padding)
+
+    def run(self, x: torch.Tensor, padding: tuple[int, ...]) -> torch.Tensor:
+        """The convolution with another ``padding`` (``(0, 0, 0)``: on an already padded crop)."""
         if x.device.type == "cpu" and torch.backends.mkldnn.is_available():
             w = self.weight if self.weight.dtype == torch.float32 else self.weight.float()
             b = None if self.bias is None else self.bias.float()
             out = torch.ops.aten.mkldnn_convolution(
-                x.float(), w, b, self.padding, self.stride, self.dilation, self.groups
+                x.float(), w, b, padding, self.stride, self.dilation, self.groups
             )
             return out.to(x.dtype)
-        return super().forward(x)
+        return F.conv3d(x, self.weight, self.bias, self.stride, padding, self.dilation, self.groups)
 
 
 class ChannelLayerNorm3d(nn.LayerNorm):
@@ -78,6 +83,66 @@ class DownsampleBlock3d(nn.Module):
         return self.conv(x)
 
 
+Box = tuple[tuple[int, int], tuple[int, int], tuple[int, int]]
+
+
+def _grow(box: Box, by: int, size: int | None) -> Box:
+    """``box`` widened by ``by`` cells on every side, clipped to ``[0, size)`` unless ``None``."""
+    if size is None:
+        return tuple((lo - by, hi + by) for lo, hi in box)  # type: ignore[return-value]
+    return tuple((max(lo - by, 0), min(hi + by, size)) for lo, hi in box)  # type: ignore[return-value]
+
+
+def _region(box: Box, inner: Box) -> tuple[slice, ...]:
+    """Slices of ``inner`` in the coordinates of a tensor that covers ``box``."""
+    return tuple(slice(i_lo - lo, i_hi - lo) for (lo, _), (i_lo, i_hi) in zip(box, inner))
+
+
+def _cells(box: Box) -> tuple[slice, ...]:
+    return tuple(slice(lo, hi) for lo, hi in box)
+
+
+@dataclass
+class _BoxedField:
+    """A feature grid that equals ``background`` outside ``box``, where it is ``data (B, C,
+    *box sides)``. ``background (1, C, R + 2, R + 2, R + 2)`` is the field on an empty grid with
+    a ring of zeros around it (a convolution's zero padding); boxes are in grid cells."""
+
+    background: torch.Tensor
+    box: Box
+    data: torch.Tensor
+
+    def over(self, region: Box) -> torch.Tensor:
+        """The field on ``region`` (``box`` grown by at most 2 cells, at most 1 outside the
+        grid), zero outside the grid: a convolution's input as the dense grid would give it.
+        Only the ring between ``box`` and ``region`` is read from the background."""
+        sides = [hi - lo for lo, hi in region]
+        out = self.data.new_empty((self.data.shape[0], self.data.shape[1], *sides)).contiguous(
+            memory_format=torch.channels_last_3d
+        )
+        out[(slice(None), slice(None), *_region(region, self.box))] = self.data
+        for axis in range(3):
+            (r_lo, r_hi), (b_lo, b_hi) = region[axis], self.box[axis]
+            for lo, hi in ((r_lo, b_lo), (b_hi, r_hi)):
+                if lo >= hi:
+                    continue
+                slab = list(region)
+                slab[axis] = (lo, hi)
+                source = tuple(slice(s_lo + 1, s_hi + 1) for s_lo, s_hi in slab)
+                out[(slice(None), slice(None), *_region(region, tuple(slab)))] = self.background[
+                    (slice(None), slice(None), *source)
+                ]
+        return out
+
+    def dense(self) -> torch.Tensor:
+        inner = self.background[:, :, 1:-1, 1:-1, 1:-1]
+        out = inner.expand(self.data.shape[0], -1, -1, -1, -1).clone(
+            memory_format=torch.channels_last_3d
+        )
+        out[(slice(None), slice(None), *_cells(self.box))] = self.data
+        return out
+
+
 class VoxelVQVAEEncoder(nn.Module):
     """``forward(occupancy (B, 1, 64, 64, 64))`` -> ``{R: (B, C_R, R, R, R)}`` for R = 64, 32, 16,
     in ``torch.channels_last_3d`` memory format.
@@ -86,6 +151,13 @@ class VoxelVQVAEEncoder(nn.Module):
     down-sampling); the 16^3 features are the backbone output after ``middle_block``
     (ShapeLLM-Omni's ``using_out_layer=False``). ``out_layer`` exists only so the checkpoint
     loads strictly; it is not run.
+
+    Without gradients, the 64^3 and 32^3 levels (about nine tenths of the dense cost) are
+    computed only inside the occupied cells' bounding box, grown by one cell per 3^3
+    convolution and halved by each down-sampling: outside it every layer's value is the value
+    the same layer has on an empty grid (it sees no occupied cell), which is computed once per
+    set of weights and kept. The result equals the dense computation to float32 rounding
+    (:meth:`forward_dense` is the reference).
     """
 
     def __init__(self, *, config: VoxelEncoderConfig) -> None:
@@ -108,6 +180,7 @@ class VoxelVQVAEEncoder(nn.Module):
             nn.SiLU(),
             nn.Conv3d(ch[-1], config.latent_channels * 2, 3, padding=1),
         )
+        self._empty: tuple[tuple, list[torch.Tensor]] | None = None
 
     def _weights_channels_last(self) -> None:
         fmt = torch.channels_last_3d
@@ -120,25 +193,111 @@ class VoxelVQVAEEncoder(nn.Module):
         ch = self.config.channels
         return {64: ch[0], 32: ch[1], 16: ch[2]}
 
-    def forward(self, occupancy: torch.Tensor) -> dict[int, torch.Tensor]:
+    def _check(self, occupancy: torch.Tensor) -> torch.Tensor:
         if occupancy.shape[-3:] != (64, 64, 64) or occupancy.dim() != 5:
             raise ValueError(f"occupancy must be (B, 1, 64, 64, 64), got {tuple(occupancy.shape)}")
         # channels_last_3d (activations and weights) takes oneDNN's fast 3D-convolution path on
         # CPU; contiguous tensors fall back to a several times slower convolution.
         self._weights_channels_last()
-        x = occupancy.to(self.input_layer.weight.dtype).contiguous(
+        return occupancy.to(self.input_layer.weight.dtype).contiguous(
             memory_format=torch.channels_last_3d
         )
-        h = self.input_layer(x)
-        taps = []
-        for i, block in enumerate(self.blocks):
-            h = block(h)
+
+    @property
+    def _boxed_blocks(self) -> int:
+        """How many of ``blocks`` the boxed path runs: both levels up to the 32^3 features."""
+        return self.tap_after[1] + 1
+
+    def _remaining(self, h: torch.Tensor, taps: list[torch.Tensor], start: int) -> dict:
+        """``blocks[start:]`` and the middle block on the dense grid ``h``."""
+        for i in range(start, len(self.blocks)):
+            h = self.blocks[i](h)
             if i in self.tap_after:
                 taps.append(h)
         h = self.middle_block(h)
         # The features stay channels-last (same shapes and values, other strides): the fusion
         # gathers occupied cells as rows of that layout, so no grid is copied to reorder it.
         return {64: taps[0], 32: taps[1], 16: h}
+
+    def forward_dense(self, occupancy: torch.Tensor) -> dict[int, torch.Tensor]:
+        """Every layer on the whole grid (with gradients when enabled)."""
+        return self._remaining(self.input_layer(self._check(occupancy)), [], 0)
+
+    def forward(self, occupancy: torch.Tensor) -> dict[int, torch.Tensor]:
+        x = self._check(occupancy)
+        if torch.is_grad_enabled() and any(p.requires_grad for p in self.parameters()):
+            return self.forward_dense(occupancy)
+        if not bool((x > 0).any()):  # nothing to put a box around
+            return self.forward_dense(occupancy)
+        taps: list[torch.Tensor] = []
+        h = self._boxed(x, taps)
+        return self._remaining(h, taps, self._boxed_blocks)
+
+    def _empty_grid_fields(self, like: torch.Tensor) -> list[torch.Tensor]:
+        """The boxed layers' inputs on an empty grid, each with a ring of zeros (``(1, C, R + 2,
+        R + 2, R + 2)``), in the order :meth:`_boxed` reads them: per residual block its input
+        and its two normalised activations, per down-sampling its input, then the last output.
+        Kept until a weight, the device or the dtype changes."""
+        key = (like.device, like.dtype, *((p.data_ptr(), p._version) for p in self.parameters()))
+        if self._empty is not None and self._empty[0] == key:
+            return self._empty[1]
+        with torch.no_grad():
+            h = self.input_layer(like.new_zeros((1, 1, 64, 64, 64)))
+            fields = []
+            for block in self.blocks[: self._boxed_blocks]:
+                if isinstance(block, ResBlock3d):
+                    s1 = F.silu(block.norm1(h))
+                    s2 = F.silu(block.norm2(block.conv1(s1)))
+                    fields += [h, s1, s2]
+                    h = block.conv2(s2) + h
+                else:
+                    fields.append(h)
+                    h = block(h)
+            fields.append(h)
+            fields = [
+                F.pad(f, (1, 1, 1, 1, 1, 1)).contiguous(memory_format=torch.channels_last_3d)
+                for f in fields
+            ]
+        self._empty = (key, fields)
+        return fields
+
+    def _boxed(self, x: torch.Tensor, taps: list[torch.Tensor]) -> torch.Tensor:
+        """``blocks[:_boxed_blocks]`` inside the occupied box; appends the 64^3 tap to ``taps``
+        and returns the 32^3 features (dense, the last tap)."""
+        fields = iter(self._empty_grid_fields(x))
+        occupied = x[:, 0].amax(dim=0) > 0
+        size = x.shape[-1]
+        box: Box = tuple(  # type: ignore[assignment]
+            (int(idx.min()), int(idx.max()) + 1) for idx in occupied.nonzero().unbind(1)
+        )
+
+        def conv(field: _BoxedField, layer: Conv3d) -> tuple[Box, torch.Tensor]:
+            out_box = _grow(field.box, 1, size)
+            return out_box, layer.run(field.over(_grow(out_box, 1, None)), (0, 0, 0))
+
+        zeros = x.new_zeros((1, 1, size + 2, size + 2, size + 2))
+        occupied_box = _BoxedField(zeros, box, x[(slice(None), slice(None), *_cells(box))])
+        h_box, h = conv(occupied_box, self.input_layer)
+        for i, block in enumerate(self.blocks[: self._boxed_blocks]):
+            if isinstance(block, ResBlock3d):
+                h_bg, s1_bg, s2_bg = next(fields), next(fields), next(fields)
+                s1 = _BoxedField(s1_bg, h_box, F.silu(block.norm1(h)))
+                c1_box, c1 = conv(s1, block.conv1)
+                s2 = _BoxedField(s2_bg, c1_box, F.silu(block.norm2(c1)))
+                out_box, out = conv(s2, block.conv2)
+                h = out + _BoxedField(h_bg, h_box, h).over(out_box)
+                h_box = out_box
+            else:  # 2^3 down-sampling with stride 2: the box halves, rounded outwards
+                field = _BoxedField(next(fields), h_box, h)
+                if i - 1 in self.tap_after:
+                    taps.append(field.dense())
+                region = tuple((lo // 2 * 2, (hi + 1) // 2 * 2) for lo, hi in h_box)
+                h = block(field.over(region))  # type: ignore[arg-type]
+                h_box = tuple((lo // 2, hi // 2) for lo, hi in region)  # type: ignore[assignment]
+                size //= 2
+        last = _BoxedField(next(fields), h_box, h).dense()
+        taps.append(last)
+        return last
 
 
 def load_shapellm_vqvae_encoder(module: VoxelVQVAEEncoder, path: str | Path) -> None:
