@@ -366,8 +366,22 @@ class GraspNode(Node):
                     f"no answer from {cfg.detect_service} in {cfg.detect_timeout_s:.0f} s"
                 )
         reply = future.result()
+        fallback_points, threshold = 0, 0.0
+        thresholds = self.planner.config.fallback_thresholds
+        if reply.success and int(reply.num_masked) == 0 and thresholds:
+            threshold = min(thresholds)
+            try:
+                scores = self.affordance_arrays(reply.cloud)[2]
+            except ValueError:
+                scores = None  # planning says what is wrong with the cloud
+            fallback_points = 0 if scores is None else int((scores >= threshold).sum())
         return DetectedMask(
-            reply.success, reply.message, int(reply.num_masked), (reply.cloud, reply.obstacles)
+            reply.success,
+            reply.message,
+            int(reply.num_masked),
+            (reply.cloud, reply.obstacles),
+            fallback_points,
+            threshold,
         )
 
     def _current_q(self, timeout_s: float = 5.0) -> np.ndarray | None:

@@ -291,6 +291,30 @@ def test_bad_requests_get_reasons(rig) -> None:
     rig.alive()
 
 
+def test_an_empty_mask_counts_the_points_at_the_fallback_threshold(rig) -> None:
+    """grasp_node counts the points of an empty mask's cloud that reach its planner's lowest
+    fallback threshold (0.3): PickTask plans on those (tested with the task); with none, the
+    pick stops at detecting."""
+    box = box_cloud()
+    n = box.width * box.height
+    for score, expected in ((0.35, n), (0.1, 0)):
+        cloud = create_cloud(
+            cloud_to_xyz(box, copy=True),
+            fields={"affordance": np.full(n, score, np.float32), "mask": np.zeros(n, np.uint8)},
+            frame_id="panda_link0",
+        )
+        reply = DetectAffordance.Response(success=True, message="0 of n", num_masked=0, cloud=cloud)
+        rig.detections.append(reply)
+        detection = rig.node._detect_mask("grasp the box", "")
+        assert detection.num_masked == 0 and detection.fallback_threshold == pytest.approx(0.3)
+        assert detection.fallback_points == expected
+    rig.detections.append(reply)
+    result = rig.wait(rig.pick.call_async(Pick.Request(query="grasp the box")))
+    assert not result.success and "nothing on the object affords" in result.message
+    assert result.stage == "detecting"
+    rig.alive()
+
+
 def test_broken_json_joint_states_and_results_are_dropped(rig) -> None:
     rig.truth_pub.publish(String(data='{"held": false, "lifted": false}'))
     deadline = time.monotonic() + 10

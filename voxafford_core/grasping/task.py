@@ -59,12 +59,18 @@ class PickReport:
 @dataclass(frozen=True)
 class DetectedMask:
     """A detector's answer: ``num_masked`` points afford the query; ``cloud`` is what the
-    task's ``plan`` function plans on (for ``grasp_node``, the reply's PointCloud2)."""
+    task's ``plan`` function plans on (for ``grasp_node``, the reply's PointCloud2).
+
+    ``fallback_points``: how many points reach the lowest of the planner's fallback thresholds
+    (``threshold``): when the mask is empty but some do, the task still plans, and the planner
+    falls back to them, as it does for a mask that admits no grasp."""
 
     success: bool
     message: str
     num_masked: int = 0
     cloud: Any = None
+    fallback_points: int = 0
+    fallback_threshold: float = 0.0
 
 
 class LiftVerifier(Protocol):
@@ -200,10 +206,17 @@ class PickTask:
         if not detection.success:
             report.message = f"detection failed: {detection.message}"
             return
-        if detection.num_masked == 0:
+        if detection.num_masked == 0 and detection.fallback_points == 0:
             report.message = f"nothing on the object affords '{query}' ({detection.message})"
             return
-        clock.enter("planning", f"{detection.num_masked} masked points")
+        if detection.num_masked == 0:
+            clock.enter(
+                "planning",
+                f"an empty mask; {detection.fallback_points} points score at least "
+                f"{detection.fallback_threshold:.2f}",
+            )
+        else:
+            clock.enter("planning", f"{detection.num_masked} masked points")
         try:
             plan = self.plan(detection.cloud)
         except ValueError as exc:

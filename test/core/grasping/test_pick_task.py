@@ -94,6 +94,25 @@ def test_each_failure_says_where_and_why(kw, stage: str, message: str) -> None:
         assert arm.calls == []  # nothing was sent to the arm
 
 
+def test_an_empty_mask_is_planned_when_points_reach_the_fallback_threshold() -> None:
+    """An empty mask admits no grasp, like a mask without one: the planner's fallback
+    thresholds still get their chance (and a mask with nothing near them still stops)."""
+    arm = RecordingArm()
+    heard: list[tuple[str, str]] = []
+    empty = DetectedMask(
+        True, "0 of 90 points", 0, "cloud", fallback_points=11, fallback_threshold=0.3
+    )
+    report = _task(arm, detection=empty).run(
+        "grasp the cup", feedback=lambda s, m, t: heard.append((s, m))
+    )
+    assert report.success, report.message
+    assert ("planning", "an empty mask; 11 points score at least 0.30") in heard
+    none_near = DetectedMask(True, "0 of 90 points", 0, "cloud", fallback_threshold=0.3)
+    report = _task(RecordingArm(), detection=none_near).run("grasp the cup")
+    assert not report.success and report.stage == "detecting"
+    assert "nothing on the object affords 'grasp the cup'" in report.message
+
+
 def test_an_empty_query_and_a_cancel_before_the_arm_moves_send_nothing() -> None:
     arm = RecordingArm()
     report = _task(arm).run("  ")
