@@ -73,11 +73,17 @@ def _farthest_point_sample_numpy(points: torch.Tensor, num_samples: int, start: 
 
 
 def index_points(values: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-    """Gather rows of ``values`` ``(B, N, C)`` at ``idx`` ``(B, ...)`` -> ``(B, ..., C)``."""
-    bsz = values.shape[0]
+    """Gather rows of ``values`` ``(B, N, C)`` at ``idx`` ``(B, ...)`` -> ``(B, ..., C)``.
+
+    Whole rows are copied (``index_select`` over the flattened batch), several times faster on
+    a CPU than ``gather``'s element-wise copy with an expanded index; the values are the same.
+    """
+    bsz, n, chans = values.shape
     flat = idx.reshape(bsz, -1)
-    out = torch.gather(values, 1, flat.unsqueeze(-1).expand(-1, -1, values.shape[-1]))
-    return out.reshape(*idx.shape, values.shape[-1])
+    if bsz > 1:
+        flat = flat + torch.arange(bsz, device=idx.device).unsqueeze(1) * n
+    out = values.reshape(bsz * n, chans).index_select(0, flat.reshape(-1))
+    return out.reshape(*idx.shape, chans)
 
 
 def knn(query: torch.Tensor, reference: torch.Tensor, k: int) -> torch.Tensor:

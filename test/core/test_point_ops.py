@@ -40,6 +40,20 @@ def test_knn_matches_brute_force():
     assert torch.equal(index_points(ref, idx)[0, 2, 0], ref[0, idx[0, 2, 0]])
 
 
+def test_index_points_matches_gather_over_a_batch_with_gradients():
+    gen = torch.Generator().manual_seed(0)
+    values = torch.randn(3, 20, 5, generator=gen, requires_grad=True)
+    idx = torch.randint(0, 20, (3, 7, 4), generator=gen)
+    out = index_points(values, idx)
+    expected = torch.stack([values[b][idx[b]] for b in range(3)])
+    assert out.shape == (3, 7, 4, 5) and torch.equal(out, expected)
+    out.sum().backward()
+    counts = torch.zeros(3, 20)
+    for b in range(3):
+        counts[b].index_add_(0, idx[b].reshape(-1), torch.ones(idx[b].numel()))
+    assert torch.equal(values.grad, counts.unsqueeze(-1).expand(-1, -1, 5))
+
+
 def test_normalize_unit_sphere_inverts():
     pts = torch.randn(2, 100, 3) * 3 + 5
     out, centre, scale = normalize_unit_sphere(pts)

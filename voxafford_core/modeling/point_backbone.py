@@ -41,9 +41,10 @@ class PointTransformerLayer(nn.Module):
         q, k, v = self.q(x), self.k(x), self.v(x)
         k_n, v_n = index_points(k, idx), index_points(v, idx)
         delta = self.theta(p.unsqueeze(2) - index_points(p, idx))
-        w = self.gamma(q.unsqueeze(2) - k_n + delta).softmax(dim=2)
+        # In place on the fresh (B, N, k, C) temporaries: the same sums, fewer allocations.
+        w = self.gamma((q.unsqueeze(2) - k_n).add_(delta)).softmax(dim=2)
         b, n, kk, c = v_n.shape
-        vals = (v_n + delta).view(b, n, kk, self.share, c // self.share)
+        vals = v_n.add_(delta).view(b, n, kk, self.share, c // self.share)
         return (vals * w.unsqueeze(3)).sum(dim=2).reshape(b, n, c)
 
 
