@@ -12,7 +12,9 @@ or ``$VOXAFFORD_LLM_PRECISION`` force one, ``'plain'`` the Hugging Face modules 
 the LLM reads no scene tokens (the shipped model), its prompt prefix is cached once per model,
 not per scene, and the affordance tokens of recent instructions are kept
 (``token_cache_size``): they are the same over every scene, so a repeated instruction costs only
-the decoder. Both caches follow the weights: a change to them is noticed at the next call.
+the decoder. Both caches follow the weights: a tensor changed in place or replaced is noticed
+at the next call (a change of the modules themselves, such as an adapter added, needs a new
+predictor).
 
 With ``samplings=K > 1`` the scene is encoded K times, farthest-point sampling starting at K
 points spread over the input, and ``query`` averages the K score maps, at K times the cost of
@@ -75,6 +77,7 @@ class AffordancePredictor:
         self._scenes: list[tuple[SceneEncoding, torch.Tensor]] = []
         # Built lazily and rebuilt when the weights change (see _sync).
         self._fingerprint: tuple | None = None
+        self._llm_modules: list[torch.nn.Module] = []
         self._fused: FusedDecoder | None = None
         self._shared_prefix: list[tuple[torch.Tensor, torch.Tensor]] | None = None
         self._token_cache: OrderedDict[str, torch.Tensor] = OrderedDict()
@@ -182,12 +185,7 @@ class AffordancePredictor:
     def _sync(self) -> bool:
         """Rebuild the fused decoder and drop the caches when the LLM-side weights changed
         (in place or replaced) since they were built; returns whether they had."""
-        parts = (self.model.language_model, self.model.token_projection)
-        fingerprint = tuple(
-            (t.data_ptr(), _version(t), t.dtype)
-            for m in parts
-            for t in (*m.parameters(), *m.buffers())
-        )
+        fingerprint = self._llm_fingerprint()
         if fingerprint == self._fingerprint:
             return False
         self._fingerprint = fingerprint
@@ -199,6 +197,23 @@ class AffordancePredictor:
                 self.device
             )
         return True
+
+    def _llm_fingerprint(self) -> tuple:
+        """Address, version and dtype of every LLM-side parameter and buffer, read from each
+        module's own tables: a tensor changed in place or replaced shows. The modules are
+        listed once (walking ``parameters()`` through the ~1600 modules of the LoRA-wrapped LLM
+        cost 10 ms per call); a model whose modules change (adapters added or removed) needs a
+        new predictor."""
+        if not self._llm_modules:
+            parts = (self.model.language_model, self.model.token_projection)
+            self._llm_modules = [m for part in parts for m in part.modules()]
+        return tuple(
+            (t.data_ptr(), _version(t), t.dtype)
+            for m in self._llm_modules
+            for table in (m._parameters, m._buffers)
+            for t in table.values()
+            if t is not None
+        )
 
     def _attach_prefix(self, scene: SceneEncoding) -> None:
         """Set ``scene.prefix_cache``: the shared one when the LLM reads no scene tokens,

@@ -248,6 +248,14 @@ def test_caches_follow_a_change_of_the_llm_weights():
     fresh.set_scene(pts)
     assert not np.allclose(after, before, atol=1e-4)
     np.testing.assert_allclose(after, fresh.query("grasp"), atol=2e-5)
+    # A parameter replaced (not changed in place) is noticed too.
+    proj = next(m for m in pred.model.token_projection.modules() if hasattr(m, "weight"))
+    proj.weight = torch.nn.Parameter(proj.weight.detach() * 0.5)
+    replaced = pred.query("grasp")
+    fresh = AffordancePredictor(pred.model, llm_precision="plain", token_cache_size=0)
+    fresh.set_scene(pts)
+    assert not np.allclose(replaced, after, atol=1e-4)
+    np.testing.assert_allclose(replaced, fresh.query("grasp"), atol=2e-5)
 
 
 def test_llm_precision_comes_from_the_argument_or_the_environment(monkeypatch):
