@@ -31,6 +31,7 @@
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-h5py</exec_depend>
+  <exec_depend>python3-threadpoolctl</exec_depend>
   <!-- Not in rosdep's base keys on every platform; installed from PyPI by requirements.txt. -->
   <exec_depend>python3-pytorch-pip</exec_depend>
   <exec_depend>python3-open3d-pip</exec_depend>

@@ -23,7 +23,10 @@ stage side by side: where Open3D is as fast at equal work, it is the one to use.
 
 Prints a table of median / p95 per chain and stage, the agreement of the two object clouds
 (overlap within one voxel, both ways, and the IoU that implies) and each one's precision /
-recall against the rendered ground truth; the last line is one JSON object.
+recall against the rendered ground truth. Then ``~/detect_affordance`` is timed over DDS, from
+request to reply, on the shipped bag's first capture (``test/data/sim_mug/bag``;
+``--service-scene rendered`` for the scene above), for a query asked before, one naming the
+mug, and a new one, with the node's own stages. The last line is one JSON object.
 
 Run: ``make bench-perception BENCH_ARGS="--repeats 20"``.
 """
@@ -33,6 +36,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from pathlib import Path
 
 import numpy as np
 import open3d as o3d
@@ -191,13 +195,43 @@ SERVICE_QUERIES = ("grasp it by the handle", "grasp the mug by its handle")
 NEW_QUERY = "new query"  # the first query again, its affordance tokens not cached
 
 
-def service_latency(scene, repeats: int) -> tuple[dict[str, dict[str, float]], str]:
+SHIPPED_BAG = Path(__file__).resolve().parents[1] / "test" / "data" / "sim_mug" / "bag"
+
+
+def bag_clouds(bag: Path) -> tuple[list, object]:
+    """The first cloud of each ``/camera_N/points`` topic of ``bag`` (PointCloud2 messages, in
+    camera order) and the calibration beside it (``cameras.yaml`` in the bag's folder)."""
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import PointCloud2
+
+    from voxafford_core.perception.calibration import load_calibration
+    from voxafford_ros.bag_io import BagReader
+
+    reader = BagReader(bag)
+    try:
+        topics = sorted(
+            t for t in reader.topics if t.startswith("/camera_") and t.endswith("/points")
+        )
+        first: dict[str, PointCloud2] = {}
+        for message in reader.messages(topics):
+            first.setdefault(message.topic, deserialize_message(message.data, PointCloud2))
+            if len(first) == len(topics):
+                break
+    finally:
+        reader.close()
+    return [first[t] for t in topics], load_calibration(bag.parent / "cameras.yaml")
+
+
+def service_latency(
+    scene, repeats: int, bag: Path | None = None
+) -> tuple[dict[str, dict[str, float]], str]:
     """Per query of :data:`SERVICE_QUERIES` (no object named, the mug named; asked before, so
     their affordance tokens come from the predictor's cache) and :data:`NEW_QUERY` (the first
     with the cache bypassed: the LLM runs as for a query never asked): the median
     query-to-reply ms of ``~/detect_affordance`` (client to reply, over DDS) as
     ``"round_trip"`` and the median of each stage the node reports, with the shipped model (the
-    untrained ``small`` preset, same architecture and cost, when no model is shipped yet)."""
+    untrained ``small`` preset, same architecture and cost, when no model is shipped yet).
+    The scene is ``bag``'s first capture (:func:`bag_clouds`), or the rendered ``scene``."""
     import threading
 
     import rclpy
@@ -216,19 +250,24 @@ def service_latency(scene, repeats: int) -> tuple[dict[str, dict[str, float]], s
         predictor, model = AffordancePredictor.from_checkpoint(), "shipped model"
     else:
         predictor, model = AffordancePredictor.from_preset("small"), "untrained small preset"
+    if bag is not None:
+        messages, calibration = bag_clouds(bag)
+    else:
+        frames = sorted(scene.clouds)
+        messages = [create_cloud(scene.clouds[f], frame_id=f) for f in frames]
+        calibration = scene.calibration
     context = Context()
     rclpy.init(context=context)
     node = AffordanceNode(
         context=context,
         predictor=predictor,
-        calibration=scene.calibration,
+        calibration=calibration,
         parameter_overrides=[Parameter("perception.max_cloud_age_s", value=1e6)],
     )
     client_node = rclpy.create_node("bench_client", context=context)
-    frames = sorted(scene.clouds)
     pubs = [
         client_node.create_publisher(PointCloud2, f"/camera_{i}/points", qos_profile_sensor_data)
-        for i in range(len(frames))
+        for i in range(len(messages))
     ]
     client = client_node.create_client(DetectAffordance, "/affordance_node/detect_affordance")
     executor = MultiThreadedExecutor(num_threads=4, context=context)
@@ -238,10 +277,11 @@ def service_latency(scene, repeats: int) -> tuple[dict[str, dict[str, float]], s
     try:
         client.wait_for_service(timeout_sec=30)
         now = client_node.get_clock().now().to_msg()
-        for pub, frame in zip(pubs, frames):  # each camera once, then answer many queries
+        for pub, message in zip(pubs, messages):  # each camera once, then many queries
             while pub.get_subscription_count() == 0:
                 time.sleep(0.01)
-            pub.publish(create_cloud(scene.clouds[frame], frame_id=frame, stamp=now))
+            message.header.stamp = now  # one capture, however long ago it was recorded
+            pub.publish(message)
             time.sleep(0.3)
         cache_size = predictor.token_cache_size
         samples: dict[str, dict[str, list[float]]] = {q: {} for q in (*SERVICE_QUERIES, NEW_QUERY)}
@@ -279,6 +319,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--service-repeats", type=int, default=10)
+    parser.add_argument(
+        "--service-scene",
+        choices=("bag", "rendered"),
+        default="bag",
+        help="the scene ~/detect_affordance is timed on: the shipped bag's first capture "
+        "(test/data/sim_mug/bag) or the rendered scene timed above",
+    )
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
 
@@ -352,7 +399,8 @@ def main() -> None:
     )
     service: dict[str, dict[str, float]] = {}
     if args.service_repeats > 0:
-        service, model = service_latency(scene, args.service_repeats)
+        bag = SHIPPED_BAG if args.service_scene == "bag" else None
+        service, model = service_latency(scene, args.service_repeats, bag)
         for query, stages in service.items():
             perception = sum(v for k, v in stages.items() if k.startswith("perception_"))
             shown = ("choose_object", "set_scene", "query", "reply")
@@ -361,8 +409,8 @@ def main() -> None:
                 + [f"{k} {stages[k]:.1f}" for k in shown if k in stages]
             )
             print(
-                f"detect_affordance ({model}) {query!r}: query to reply "
-                f"{stages['round_trip']:.1f} ms median, {stages['total']:.1f} ms in the node "
+                f"detect_affordance ({model}, {args.service_scene} scene) {query!r}: query to "
+                f"reply {stages['round_trip']:.1f} ms median, {stages['total']:.1f} ms in the node "
                 f"({parts})"
             )
     first = service.get(SERVICE_QUERIES[0], {})

@@ -14,6 +14,7 @@ affordance_node:
       base_frame: panda_link0  # the frame of the fused cloud and of every result
       sync_slop_s: 0.05        # clouds within this many seconds are one capture
       max_cloud_age_s: 0.5     # older clouds are skipped (a stalled camera is named)
+      camera_wait_s: 0.25      # a request waits this long for a camera not in the set yet
       workspace_min: [0.2, -0.45, -0.05]  # crop box in base_frame (m)
       workspace_max: [0.85, 0.45, 0.45]
       voxel_size: 0.005        # downsampling (m)

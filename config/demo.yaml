@@ -9,6 +9,7 @@ affordance_node:
   ros__parameters:
     perception:
       max_cloud_age_s: 2.0     # the simulated cameras render a few clouds a second
+      camera_wait_s: 1.0       # and one after the other: wait for the rest of a capture
 grasp_node:
   ros__parameters:
     ground_truth_topic: /sim_node/ground_truth  # verify the lift with the simulator's truth

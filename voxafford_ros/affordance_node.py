@@ -288,6 +288,15 @@ class AffordanceNode(Node):
     def _detect(self, query: str, object_name: str, threshold: float) -> Detection:
         now_ns = self.get_clock().now().nanoseconds
         items, left_out = self._camera_set(now_ns)
+        wait_s = self.detector_config.perception.camera_wait_s
+        if left_out and wait_s > 0:
+            # The sensors' callback group runs meanwhile: a camera whose cloud of this moment
+            # is still on its way (or that publishes slowly) joins the set.
+            deadline = time.monotonic() + wait_s
+            while left_out and time.monotonic() < deadline and self.context.ok():
+                time.sleep(0.01)
+                now_ns = self.get_clock().now().nanoseconds
+                items, left_out = self._camera_set(now_ns)
         topics = self.node_config.cloud_topics
         warnings = []
         if left_out:
@@ -301,9 +310,10 @@ class AffordanceNode(Node):
                     parts.append(f"{topics[i]} ({age:.2f} s old)")
                 else:
                     parts.append(f"{topics[i]} (stamped {-age:.2f} s ahead of the clock)")
+            waited = f" after waiting {wait_s:.2f} s (camera_wait_s)" if wait_s > 0 else ""
             warnings.append(
-                f"stale inputs, working on the others ({len(items)} of {len(topics)} cameras): "
-                + ", ".join(parts)
+                f"stale inputs{waited}, working on the others ({len(items)} of {len(topics)} "
+                "cameras): " + ", ".join(parts)
             )
         if not items:
             waiting = ", ".join(topics)

@@ -183,6 +183,24 @@ def test_camera_that_stops_is_named_and_others_are_used(rig) -> None:
     assert "/camera_2/points" in reply.message and "stale" in reply.message
 
 
+@pytest.mark.parametrize(("wait_s", "fused"), [(3.0, 3), (0.0, 2)])
+def test_a_request_waits_for_a_camera_that_comes_back(ros_context, scene, predictor, wait_s, fused):
+    """A camera that publishes again while a request waits (``camera_wait_s``) is fused; with
+    no wait the request works on the other two and names it."""
+    r = Rig(ros_context, scene, predictor, [Parameter("perception.camera_wait_s", value=wait_s)])
+    try:
+        r.wait_for_clouds()
+        r.live.discard(2)
+        time.sleep(1.5)  # camera 2 is stale (max_cloud_age_s 1.0)
+        threading.Timer(0.5, lambda: r.live.add(2)).start()
+        reply = r.call("grasp the mug by its handle")
+        assert reply.success, reply.message
+        assert f"{fused} cameras fused" in reply.message, reply.message
+        assert ("stale" in reply.message) == (fused < 3), reply.message
+    finally:
+        r.close()
+
+
 def test_no_cameras_at_all(rig) -> None:
     rig.live.clear()
     time.sleep(1.5)

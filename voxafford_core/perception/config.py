@@ -92,6 +92,13 @@ class PerceptionConfig:
         description="Clouds older than this are stale: skipped with a warning naming the camera, "
         "seconds",
     )
+    camera_wait_s: float = param(
+        0.25,
+        description="When a request finds a camera without a fresh cloud near the others, wait "
+        "up to this long for one before fusing the rest (a camera that published a moment after "
+        "the others is still fused; a stopped one costs each request this wait), seconds; 0: "
+        "no wait",
+    )
     default_threshold: float = param(
         0.5, description="Affordance score threshold of the mask when a request gives none, (0, 1]"
     )
@@ -126,6 +133,7 @@ class PerceptionConfig:
         check_positive(owner, "sync_slop_s", self.sync_slop_s)
         _int_range(owner, "sync_queue_size", self.sync_queue_size, 1, 1000)
         check_positive(owner, "max_cloud_age_s", self.max_cloud_age_s)
+        check_range(owner, "camera_wait_s", self.camera_wait_s, 0.0, 10.0)
         if not 0.0 < self.default_threshold <= 1.0:
             raise ValueError(
                 f"{owner}.default_threshold must be in (0, 1], got {self.default_threshold!r}"
