@@ -18,6 +18,7 @@ once it was told to close (it is never opened again: it may hold the object).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -174,6 +175,20 @@ def execute_pick(
     starting("lift")
     try:
         result = arm.execute(lift)
+        if not result.success and replan_lift is not None and not (cancelled and cancelled()):
+            # Refused or stopped while the hand is still at the grasp (the controller checks
+            # the start itself, and the hand may have settled further since the check here):
+            # once more, re-planned from where the arm is now.
+            now = arm.joint_positions()
+            if float(np.abs(now - lift.positions[0]).max()) <= cfg.max_replan_gap_rad:
+                replanned = replan_lift(now)
+                if not isinstance(replanned, str):
+                    first = result.message
+                    result = arm.execute(replanned)
+                    if not result.success:
+                        result = dataclasses.replace(
+                            result, message=f"{first}; re-planned once, then: {result.message}"
+                        )
     except TrajectoryLimitError as exc:
         arm.stop()
         return PickOutcome(False, "lift", str(exc), width, arm.gripper_width())
