@@ -117,8 +117,11 @@ class _BoxedField:
         grid), zero outside the grid: a convolution's input as the dense grid would give it.
         Only the ring between ``box`` and ``region`` is read from the background."""
         sides = [hi - lo for lo, hi in region]
-        out = self.data.new_empty((self.data.shape[0], self.data.shape[1], *sides)).contiguous(
-            memory_format=torch.channels_last_3d
+        out = torch.empty(
+            (self.data.shape[0], self.data.shape[1], *sides),
+            dtype=self.data.dtype,
+            device=self.data.device,
+            memory_format=torch.channels_last_3d,
         )
         out[(slice(None), slice(None), *_region(region, self.box))] = self.data
         for axis in range(3):
