@@ -239,7 +239,9 @@ def test_a_looped_bag_is_served_from_its_new_pass(served) -> None:
         assert wait_until(early_in_a_new_pass_with_every_camera, 60.0), (
             "never saw all three cameras early in a new pass of the loop"
         )
-        assert all(s <= seen["now"] for s in seen["stamps"].values()), seen
+        # A cloud may arrive a little before bag_play's /clock catches up with its stamp; a
+        # cloud kept from the last pass would be more than 0.5 s ahead (see the wait above).
+        assert all(s <= seen["now"] + 400_000_000 for s in seen["stamps"].values()), seen
         assert all(seen["now"] - s <= 1_500_000_000 for s in seen["stamps"].values()), seen
         reply = served.detect("hold the mug")
         assert reply.success, reply.message
