@@ -228,12 +228,12 @@ class VoxelVQVAEEncoder(nn.Module):
 
     def forward(self, occupancy: torch.Tensor) -> dict[int, torch.Tensor]:
         x = self._check(occupancy)
-        if torch.is_grad_enabled() and any(p.requires_grad for p in self.parameters()):
-            return self.forward_dense(occupancy)
-        if not bool((x > 0).any()):  # nothing to put a box around
-            return self.forward_dense(occupancy)
+        occupied = x[:, 0].amax(dim=0) > 0  # over the batch: one box for every sample
+        needs_grad = torch.is_grad_enabled() and any(p.requires_grad for p in self.parameters())
+        if needs_grad or not bool(occupied.any()):  # gradients, or nothing to put a box around
+            return self._remaining(self.input_layer(x), [], 0)
         taps: list[torch.Tensor] = []
-        h = self._boxed(x, taps)
+        h = self._boxed(x, occupied, taps)
         return self._remaining(h, taps, self._boxed_blocks)
 
     def _empty_grid_fields(self, like: torch.Tensor) -> list[torch.Tensor]:
@@ -264,11 +264,12 @@ class VoxelVQVAEEncoder(nn.Module):
         self._empty = (key, fields)
         return fields
 
-    def _boxed(self, x: torch.Tensor, taps: list[torch.Tensor]) -> torch.Tensor:
-        """``blocks[:_boxed_blocks]`` inside the occupied box; appends the 64^3 tap to ``taps``
-        and returns the 32^3 features (dense, the last tap)."""
+    def _boxed(
+        self, x: torch.Tensor, occupied: torch.Tensor, taps: list[torch.Tensor]
+    ) -> torch.Tensor:
+        """``blocks[:_boxed_blocks]`` inside the box of ``occupied (R, R, R)``; appends the 64^3
+        tap to ``taps`` and returns the 32^3 features (dense, the last tap)."""
         fields = iter(self._empty_grid_fields(x))
-        occupied = x[:, 0].amax(dim=0) > 0
         size = x.shape[-1]
         box: Box = tuple(  # type: ignore[assignment]
             (int(idx.min()), int(idx.max()) + 1) for idx in occupied.nonzero().unbind(1)
