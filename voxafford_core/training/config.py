@@ -107,6 +107,17 @@ class StageConfig:
         "least squares so that each query's prompt begins at the stage-1 prompt of its "
         "affordance's parts (a linear probe before fine-tuning, LP-FT)",
     )
+    text_fit_instructions: int = param(
+        0,
+        description="stage 2 with fit_prompt_head: train the whole token projection first on "
+        "this many freshly drawn training instructions, text only (their affordance-token "
+        "states depend on the instruction alone with llm_input: none), each toward the "
+        "stage-1 prompt of its affordance's parts (0: fit only its last layer, by least "
+        "squares on the prompt-fit shapes' queries)",
+    )
+    text_fit_steps: int = param(
+        1500, description="stage 2 with text_fit_instructions: optimiser steps of that fit"
+    )
     prompt_mean_share: float = param(
         0.0,
         description="stage 2 with fit_prompt_head: the share of the fitted prompt that starts "
@@ -289,6 +300,21 @@ class TrainConfig:
                 "stage1.fit_prompt_head, fit_fusion and unnamed_fraction are stage-2 options "
                 "(stage 1 asks for parts by name)"
             )
+        if s1.text_fit_instructions:
+            raise ValueError("stage1.text_fit_instructions is a stage-2 option")
+        if s2.text_fit_instructions < 0 or s2.text_fit_steps < 1:
+            raise ValueError(
+                "stage2.text_fit_instructions must be >= 0 and text_fit_steps >= 1, got "
+                f"{s2.text_fit_instructions} and {s2.text_fit_steps}"
+            )
+        if s2.text_fit_instructions:
+            if not s2.fit_prompt_head:
+                raise ValueError("stage2.text_fit_instructions needs fit_prompt_head: true")
+            if self.llm_input != "none":
+                raise ValueError(
+                    "stage2.text_fit_instructions needs llm_input: none (with point tokens in "
+                    "the LLM's input the token states depend on the cloud, not the text alone)"
+                )
         if s2.fit_fusion:
             if not (s2.fit_prompt_head and s2.prompt_mean_share > 0):
                 raise ValueError(

@@ -10,6 +10,7 @@ buffers; the model's forward pass is that of paper Fig. 2 either way.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
@@ -198,3 +199,101 @@ def fit_fusion(
         w.weight.copy_(weight[:, j * d : (j + 1) * d].to(w.weight))
     y = residuals.to(weight)
     return float((x.to(weight) @ weight.T - y).norm() / y.norm().clamp_min(1e-12))
+
+
+def fit_token_projection(
+    model: VoxAfford,
+    states: torch.Tensor,
+    target_index: torch.Tensor,
+    targets: torch.Tensor,
+    group_of: torch.Tensor,
+    norm_weight: torch.Tensor,
+    norm_bias: torch.Tensor,
+    *,
+    steps: int,
+    lr: float = 1e-3,
+    batch_size: int = 128,
+    weight_decay: float = 1e-4,
+    temperature: float = 1.0,
+    aggregation_share: float = 0.0,
+    seed: int = 0,
+    progress=None,
+) -> dict[str, float]:
+    """Train the token projection (both layers of its MLP) on many training instructions'
+    affordance-token states, text only, so that each instruction's prompt starts at the
+    stage-1 prompt of its affordance's parts; then reset the prompt as :func:`fit_prompt_head`
+    does (``p_aff = LayerNorm(mean_j T_j)`` while the fusion is the identity, the token
+    aggregation carrying ``aggregation_share`` of it).
+
+    ``states (Q, K, H)`` are the LLM's states at the K affordance tokens of Q instructions
+    (they depend on the instruction alone when the LLM reads no point tokens);
+    ``target_index (Q,)`` each one's row of ``targets (M, D)``, the raw (pre-LayerNorm)
+    prompts, one per distinct part set; ``group_of (M,)`` each target's category. The loss
+    is the mean squared error of ``mean_j T_j`` to its target, relative to the targets'
+    variance, plus the cross-entropy of the instruction's own target among its category's,
+    by negative squared distance after the LayerNorm (over ``temperature``): a least-squares
+    fit alone pulls every phrasing toward the average of the prompts it cannot tell apart.
+    Returns ``{"loss", "accuracy"}``: the final loss and the share of the instructions whose
+    nearest target of their category is their own.
+    """
+    q = states.shape[0]
+    shapes_ok = states.dim() == 3 and target_index.shape == (q,) and targets.dim() == 2
+    if not shapes_ok or group_of.shape != targets.shape[:1]:
+        raise ValueError(
+            f"need states (Q, K, H), target_index (Q,), targets (M, D) and group_of (M,), got "
+            f"{tuple(states.shape)}, {tuple(target_index.shape)}, {tuple(targets.shape)}, "
+            f"{tuple(group_of.shape)}"
+        )
+    if q < 2 or steps < 1:
+        raise ValueError(f"fit_token_projection needs Q >= 2 instructions and steps >= 1, got {q}")
+    if not (torch.isfinite(states).all() and torch.isfinite(targets).all()):
+        raise ValueError("fit_token_projection needs finite states and targets")
+    projection = model.token_projection
+    dev = projection.mean.device
+    states, target_index = states.to(dev).float(), target_index.to(dev)
+    targets, group_of = targets.to(dev).float(), group_of.to(dev)
+    norm = (norm_weight.to(dev).float(), norm_bias.to(dev).float())
+
+    def normalise(x):
+        return torch.nn.functional.layer_norm(x, (x.shape[-1],), *norm)
+
+    target_prompts = normalise(targets)
+    scale = targets.var(0).mean().clamp_min(1e-12)
+    other_group = group_of[None, :] != group_of[:, None]  # (M, M): row i's category differs
+
+    def objective(rows):
+        raw = projection(states[rows]).mean(dim=1)
+        mine = target_index[rows]
+        mse = (raw - targets[mine]).pow(2).mean() / scale
+        dist = torch.cdist(normalise(raw), target_prompts).pow(2)
+        dist = dist.masked_fill(other_group[mine], float("inf"))
+        return mse + torch.nn.functional.cross_entropy(-dist / temperature, mine), dist
+
+    params = list(projection.mlp.parameters())
+    was = [p.requires_grad for p in params]
+    for p in params:
+        p.requires_grad_(True)
+    optimiser = torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay)
+    gen = torch.Generator().manual_seed(seed)
+    for step in range(steps):
+        lr_now = lr * 0.5 * (1.0 + math.cos(math.pi * step / steps))  # cosine to zero
+        for group in optimiser.param_groups:
+            group["lr"] = lr_now
+        rows = torch.randint(q, (min(batch_size, q),), generator=gen).to(dev)
+        loss, _ = objective(rows)
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        optimiser.step()
+        if progress is not None:
+            progress(step, float(loss.detach()))
+    for p, w in zip(params, was):
+        p.requires_grad_(w)
+    with torch.no_grad():
+        losses, hits = [], 0
+        for start in range(0, q, 1024):
+            rows = torch.arange(start, min(start + 1024, q), device=dev)
+            loss, dist = objective(rows)
+            losses.append(float(loss) * len(rows))
+            hits += int((dist.argmin(dim=1) == target_index[rows]).sum())
+        model.prompt.reset_to_identity(norm_weight, norm_bias, share=aggregation_share)
+    return {"loss": sum(losses) / q, "accuracy": hits / q}

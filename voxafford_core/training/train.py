@@ -31,7 +31,7 @@ from tqdm.auto import tqdm
 
 from voxafford_core.config import to_dict
 from voxafford_core.data.affordances import CATEGORY_AFFORDANCES
-from voxafford_core.data.instructions import unname_object
+from voxafford_core.data.instructions import as_instruction, training_instruction, unname_object
 from voxafford_core.data.shapes import CATEGORIES
 from voxafford_core.point_ops import normalize_unit_sphere, voxelize
 from voxafford_core.training import fits
@@ -251,10 +251,18 @@ def prompt_targets(
     return targets, valid
 
 
-def _fit_prompt_head(cfg, model, accelerator, groups, draw, part_prompts, raw_targets, teachers):
-    """Least-squares start of the prompt head on PROMPT_FIT_SHAPES shapes' queries (the same in
-    every process): see :func:`fits.fit_prompt_head`; with ``stage2.fit_fusion`` then the
-    fusion's on the same queries (:func:`_fit_fusion`)."""
+def _fit_prompt_head(cfg, model, accelerator, data, part_prompts, raw_targets, teachers):
+    """The prompt head's start: with ``stage2.text_fit_instructions`` the whole token projection
+    trained on that many instructions, text only (:func:`_fit_token_projection_on_text`), else
+    its last layer by least squares on PROMPT_FIT_SHAPES shapes' queries (the same in every
+    process; :func:`fits.fit_prompt_head`); with ``stage2.fit_fusion`` then the fusion's on
+    those shapes' queries (:func:`_fit_fusion`)."""
+    text_fit = cfg.stage2.text_fit_instructions > 0
+    if text_fit:
+        _fit_token_projection_on_text(cfg, model, accelerator, data, part_prompts)
+        if not cfg.stage2.fit_fusion:
+            return
+    groups, draw = data.groups, data.draw
     gen = torch.Generator().manual_seed(cfg.seed + 1)
     order = np.random.default_rng([cfg.seed, 98]).permutation(len(groups))[:PROMPT_FIT_SHAPES]
     dev = accelerator.device
@@ -278,6 +286,18 @@ def _fit_prompt_head(cfg, model, accelerator, groups, draw, part_prompts, raw_ta
     valid = teachers[1][torch.tensor(picked, device=dev)].cpu()
     features, targets = torch.cat(features).cpu()[valid], torch.cat(targets).cpu()[valid]
     shape_of = torch.tensor([j for j, f in enumerate(counts) for _ in range(f)])[valid]
+    if text_fit:
+        last = model.token_projection.mlp.layers[-1]
+        with torch.no_grad():
+            fit = part_prompts.normalise(last(features.to(dev)).cpu())
+        alignment = float((fit - part_prompts.normalise(targets.float())).pow(2).mean())
+        accelerator.print(
+            f"[stage2] text-fitted prompt head on {len(targets)} shape queries: alignment "
+            f"{alignment:.3f}"
+        )
+        _fit_fusion(cfg, model, accelerator, batches, valid, targets, shape_of, part_prompts)
+        model.train(was_training)
+        return
     ridge, table = fits.choose_ridge(features, targets, shape_of, part_prompts)
     residual = fits.fit_prompt_head(
         model,
@@ -295,6 +315,106 @@ def _fit_prompt_head(cfg, model, accelerator, groups, draw, part_prompts, raw_ta
     if cfg.stage2.fit_fusion:
         _fit_fusion(cfg, model, accelerator, batches, valid, targets, shape_of, part_prompts)
     model.train(was_training)
+
+
+def text_fit_instructions(
+    samples: Sequence, count: int, *, seed: int, style: str
+) -> list[tuple[str, str, str]]:
+    """``count`` training instructions ``(text, category, affordance)`` for the text-only fit
+    of the token projection: each asks for the (category, affordance) of a training item
+    drawn uniformly (so pairs come as often as in stage 2's items, and held-out pairs never),
+    in ``style`` (:func:`training_instruction`), put in the form every query takes
+    (:func:`as_instruction`)."""
+    rng = np.random.default_rng([seed, 97])
+    out = []
+    for i in rng.integers(len(samples), size=count):
+        s = samples[int(i)]
+        text = as_instruction(training_instruction(s.category, s.affordance, rng, style))
+        out.append((text, s.category, s.affordance))
+    return out
+
+
+@torch.no_grad()
+def affordance_token_states(
+    model, points: torch.Tensor, instructions: Sequence[str], *, batch: int = 64, progress=True
+) -> torch.Tensor:
+    """The LLM's states at the K affordance tokens of each instruction ``(Q, K, H)``, with the
+    prefix of the scene ``points (1, N, 3)``. Instructions go in batches of similar token
+    length (less padding), the result in the given order."""
+    lm = model.language_model
+    lengths = [len(lm.encode(lm.config.query_template.format(query=t))) for t in instructions]
+    order = np.argsort(lengths, kind="stable")
+    scene = model.encode_scene(points)
+    states = torch.empty(0)
+    chunks = range(0, len(order), batch)
+    for start in tqdm(chunks, desc="[stage2] token states of the text fit", disable=not progress):
+        rows = order[start : start + batch]
+        suffix = lm.suffix_batch(
+            [instructions[i] for i in rows], truncate_after_aff=True, device=points.device
+        )
+        hidden, _ = model.affordance_tokens(
+            scene.select(torch.zeros(len(rows), dtype=torch.long, device=points.device)), suffix
+        )
+        got = lm.gather_aff(hidden, suffix.aff_positions).float().cpu()
+        if not len(states):
+            states = torch.empty(len(order), *got.shape[1:])
+        states[torch.from_numpy(rows)] = got
+    return states
+
+
+def _fit_token_projection_on_text(cfg, model, accelerator, data, part_prompts) -> None:
+    """``stage2.text_fit_instructions``: the token projection trained on that many training
+    instructions' affordance-token states toward their parts' stage-1 prompts
+    (:func:`fits.fit_token_projection`), one target per category and distinct part set."""
+    sc = cfg.stage2
+    items = text_fit_instructions(
+        data.dataset.samples, sc.text_fit_instructions, seed=cfg.seed, style=cfg.instructions
+    )
+    keys = sorted({(c, a) for _, c, a in items})
+    raw, valid = prompt_targets(part_prompts.raw_table(), keys)
+    row_of, rows, group_names = {}, [], []
+    for key, ok, target in zip(keys, valid, raw):
+        if not ok:
+            continue
+        parts = (key[0], frozenset(CATEGORY_AFFORDANCES[key[0]][key[1]]))
+        if parts not in row_of:
+            row_of[parts] = len(rows)
+            rows.append(target)
+            group_names.append(key[0])
+        row_of[key] = row_of[parts]
+    items = [it for it in items if (it[1], it[2]) in row_of]
+    categories = sorted(set(group_names))
+    dev = accelerator.device
+    was_training = model.training
+    model.eval()
+    pts = data.draw([0], torch.Generator().manual_seed(cfg.seed))[0].to(dev)
+    states = affordance_token_states(
+        model, pts, [t for t, _, _ in items], progress=accelerator.is_main_process
+    )
+    bar = tqdm(
+        total=sc.text_fit_steps,
+        desc="[stage2] fitting the token projection to text",
+        disable=not accelerator.is_main_process,
+    )
+    result = fits.fit_token_projection(
+        model,
+        states.to(dev),
+        torch.tensor([row_of[(c, a)] for _, c, a in items]),
+        torch.stack(rows),
+        torch.tensor([categories.index(c) for c in group_names]),
+        part_prompts.norm_weight,
+        part_prompts.norm_bias,
+        steps=sc.text_fit_steps,
+        aggregation_share=sc.prompt_mean_share,
+        seed=cfg.seed,
+        progress=lambda step, loss: bar.update(1),
+    )
+    bar.close()
+    model.train(was_training)
+    accelerator.print(
+        f"[stage2] token projection fitted to {len(items)} instructions ({len(rows)} targets): "
+        f"loss {result['loss']:.3f}, nearest target their own {result['accuracy']:.3f}"
+    )
 
 
 def _fit_fusion(cfg, model, accelerator, batches, valid, targets, shape_of, part_prompts):
@@ -527,9 +647,7 @@ def _model_spec(cfg: TrainConfig, model, accelerator, stage: int) -> StageSpec:
     _calibrate_token_projection(cfg, model, accelerator, data)
     _check_frozen_groups(model, stage, sc.frozen_groups)
     if stage == 2 and sc.fit_prompt_head:
-        _fit_prompt_head(
-            cfg, model, accelerator, data.groups, data.draw, part_prompts, raw_targets, teachers
-        )
+        _fit_prompt_head(cfg, model, accelerator, data, part_prompts, raw_targets, teachers)
     params, lr_scales = _trainable(model, stage, sc)
 
     def load(d):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 from modeling_helpers import cloud, perturb_zero_inits, tiny
@@ -339,6 +340,62 @@ def test_fitted_prompt_head_makes_each_query_prompt_its_target():
     with pytest.raises(ValueError, match="finite"):
         fits.fit_prompt_head(
             model, features, torch.full_like(targets, float("nan")), norm_w, norm_b
+        )
+
+
+def test_token_projection_fitted_on_text_sends_each_query_to_its_own_target():
+    model = tiny().eval()
+    perturb_zero_inits(model)
+    with torch.no_grad():
+        for w in model.fusion.W:
+            w.weight.zero_()
+    pts = cloud(1)
+    texts = ["grasp the mug", "pour from the mug", "cut with it", "open the bottle"] * 3
+    texts = [f"{t} {tail}" for t, tail in zip(texts, ["now"] * 4 + ["please"] * 4 + ["ok"] * 4)]
+    dim = model.config.decoder.dim
+    gen = torch.Generator().manual_seed(7)
+    targets = 3.0 * torch.randn(3, dim, generator=gen)  # three targets, two categories
+    group_of = torch.tensor([0, 0, 1])
+    mine = torch.tensor([0, 1, 2, 2] * 3)  # the bottle's "open" shares the knife's category
+    norm_w, norm_b = 1.0 + 0.1 * torch.randn(dim, generator=gen), 0.1 * torch.randn(dim)
+    scene = model.encode_scene(pts).select(torch.zeros(len(texts), dtype=torch.long))
+    suffix = model.language_model.suffix_batch(texts, truncate_after_aff=True)
+    hidden, _ = model.affordance_tokens(scene, suffix)
+    states = model.language_model.gather_aff(hidden, suffix.aff_positions).detach()
+    model.token_projection.calibrate(states)  # as stage 2 does before its fits
+    model.token_projection.requires_grad_(False)  # trained all the same, then left as it was
+    flags = [p.requires_grad for p in model.token_projection.parameters()]
+    losses = []
+    result = fits.fit_token_projection(
+        model,
+        states,
+        mine,
+        targets,
+        group_of,
+        norm_w,
+        norm_b,
+        steps=200,
+        lr=1e-2,
+        aggregation_share=0.5,
+        progress=lambda step, loss: losses.append(loss),
+    )
+    assert len(losses) == 200 and np.mean(losses[-10:]) < 0.5 * np.mean(losses[:10])
+    assert result["accuracy"] == 1.0 and result["loss"] < losses[0]
+    # The prompt is reset to LayerNorm(mean_j T_j): each query's prompt lands at its target.
+    with torch.no_grad():
+        out = model(pts, texts, labels_text=False, scene_index=torch.zeros(12, dtype=torch.long))
+    expected = torch.nn.functional.layer_norm(targets, (dim,), norm_w, norm_b)
+    prompt = out.aux["prompt"][:, 0]
+    dist = torch.cdist(prompt, expected).masked_fill(group_of[None] != group_of[mine][:, None], 1e9)
+    assert torch.equal(dist.argmin(dim=1), mine)  # nearest its own target of its category
+    assert [p.requires_grad for p in model.token_projection.parameters()] == flags
+    with pytest.raises(ValueError, match="target_index"):
+        fits.fit_token_projection(
+            model, states, mine[:3], targets, group_of, norm_w, norm_b, steps=1
+        )
+    with pytest.raises(ValueError, match="finite"):
+        fits.fit_token_projection(
+            model, states * float("nan"), mine, targets, group_of, norm_w, norm_b, steps=1
         )
 
 

@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -378,6 +379,72 @@ def test_prompt_alignment_pulls_the_prompts_to_their_parts(
             stages=[2],
             progress=False,
         )
+
+
+def test_text_fit_trains_the_token_projection_on_instructions_alone(
+    full_run, mini_data, tmp_path, capsys
+):
+    out, _ = full_run
+    run_dir = _with_stage0_of(out, tmp_path / "text")
+    base = _cfg(mini_data, run_dir, "stage1.prompt=part_embedding", "llm_input=none")
+    run(base, stages=[1], progress=False)
+    s2 = dict(steps=1, lr=1e-12, lambda_align=1.0, fit_prompt_head=True)
+    least_squares = _variant(base, tmp_path / "ls", 2, **s2)
+    shutil.copytree(run_dir / "stage1", tmp_path / "ls" / "stage1")
+    run(least_squares, stages=[2], progress=False)
+    text = _variant(
+        base,
+        run_dir,
+        2,
+        **s2,
+        text_fit_instructions=96,
+        text_fit_steps=150,
+        prompt_mean_share=0.5,
+        fit_fusion=True,
+    )
+    capsys.readouterr()
+    final = run(text, stages=[2], progress=False)
+    printed = capsys.readouterr().out
+    fitted = re.search(r"fitted to 96 instructions \((\d+) targets\).*their own ([0-9.]+)", printed)
+    # The tiny LLM's states tell most of the 96 instructions apart: the projection learns
+    # their own target among their category's 3-5 (chance: about a quarter).
+    assert fitted is not None and int(fitted.group(1)) >= 8, printed
+    assert float(fitted.group(2)) > 0.6
+    assert "text-fitted prompt head" in printed and "fusion fitted" in printed
+    first = json.loads((run_dir / "log.jsonl").read_text().splitlines()[-1])
+    ls_first = json.loads((tmp_path / "ls" / "log.jsonl").read_text().splitlines()[-1])
+    assert first["align"] < ls_first["align"], (first["align"], ls_first["align"])
+    weights, start = _weights(final), _weights(run_dir / "stage1" / "model")
+    assert not torch.equal(
+        weights["token_projection.mlp.layers.0.weight"],
+        start["token_projection.mlp.layers.0.weight"],
+    )
+    with pytest.raises(ValueError, match="needs llm_input: none"):
+        run(
+            dataclasses.replace(text, llm_input="point", output_dir=str(tmp_path / "p")),
+            stages=[2],
+            progress=False,
+        )
+    with pytest.raises(ValueError, match="needs fit_prompt_head"):
+        run(
+            _variant(text, tmp_path / "nohead", 2, fit_prompt_head=False, fit_fusion=False),
+            stages=[2],
+            progress=False,
+        )
+
+
+def test_text_fit_instructions_ask_only_for_the_items_pairs():
+    samples = [
+        SimpleNamespace(category="mug", affordance="grasp"),
+        SimpleNamespace(category="knife", affordance="cut"),
+    ]
+    items = train_module.text_fit_instructions(samples, 200, seed=0, style="mixed")
+    assert len(items) == 200
+    assert {(c, a) for _, c, a in items} == {("mug", "grasp"), ("knife", "cut")}
+    assert len({t for t, _, _ in items}) > 100  # drawn afresh, not a few repeated phrasings
+    assert all(t[0].isupper() and t[-1] in ".?!" for t, _, _ in items)
+    again = train_module.text_fit_instructions(samples, 200, seed=0, style="mixed")
+    assert again == items
 
 
 def test_ablation_run_starts_from_another_runs_checkpoint(full_run, mini_data, tmp_path):
