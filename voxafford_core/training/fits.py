@@ -214,7 +214,6 @@ def fit_token_projection(
     lr: float = 1e-3,
     batch_size: int = 128,
     weight_decay: float = 1e-4,
-    temperature: float = 1.0,
     aggregation_share: float = 0.0,
     seed: int = 0,
     progress=None,
@@ -230,11 +229,11 @@ def fit_token_projection(
     ``target_index (Q,)`` each one's row of ``targets (M, D)``, the raw (pre-LayerNorm)
     prompts, one per distinct part set; ``group_of (M,)`` each target's category. The loss
     is the mean squared error of ``mean_j T_j`` to its target, relative to the targets'
-    variance, plus the cross-entropy of the instruction's own target among its category's,
-    by negative squared distance after the LayerNorm (over ``temperature``): a least-squares
-    fit alone pulls every phrasing toward the average of the prompts it cannot tell apart.
-    Returns ``{"loss", "accuracy"}``: the final loss and the share of the instructions whose
-    nearest target of their category is their own.
+    variance, minimised by AdamW with a cosine schedule (a cross-entropy among the category's
+    targets added to it gave the same nearest-target accuracy on other draws of the grammar
+    and prompts farther from their targets). Returns ``{"loss", "accuracy"}``: the final
+    loss and the share of the instructions whose prompt, after the LayerNorm, is nearest
+    their own target among their category's.
     """
     q = states.shape[0]
     shapes_ok = states.dim() == 3 and target_index.shape == (q,) and targets.dim() == 2
@@ -265,9 +264,9 @@ def fit_token_projection(
         raw = projection(states[rows]).mean(dim=1)
         mine = target_index[rows]
         mse = (raw - targets[mine]).pow(2).mean() / scale
-        dist = torch.cdist(normalise(raw), target_prompts).pow(2)
+        dist = torch.cdist(normalise(raw), target_prompts)
         dist = dist.masked_fill(other_group[mine], float("inf"))
-        return mse + torch.nn.functional.cross_entropy(-dist / temperature, mine), dist
+        return mse, dist
 
     params = list(projection.mlp.parameters())
     was = [p.requires_grad for p in params]

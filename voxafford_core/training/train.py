@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
+import os
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -33,6 +35,7 @@ from voxafford_core.config import to_dict
 from voxafford_core.data.affordances import CATEGORY_AFFORDANCES
 from voxafford_core.data.instructions import as_instruction, training_instruction, unname_object
 from voxafford_core.data.shapes import CATEGORIES
+from voxafford_core.modeling.llm_source import default_cache_dir
 from voxafford_core.point_ops import normalize_unit_sphere, voxelize
 from voxafford_core.training import fits
 from voxafford_core.training.config import STAGES, StageConfig, TrainConfig, load_config
@@ -270,9 +273,8 @@ def _fit_prompt_head(cfg, model, accelerator, data, part_prompts, raw_targets, t
     model.eval()
     features, targets, picked, counts, batches = [], [], [], [], []
     chunks = range(0, len(order), 16)
-    for start in tqdm(
-        chunks, desc="[stage2] fitting the prompt head", disable=not accelerator.is_main_process
-    ):
+    desc = "[stage2] queries of the fusion fit" if text_fit else "[stage2] fitting the prompt head"
+    for start in tqdm(chunks, desc=desc, disable=not accelerator.is_main_process):
         pts, instructions, _, scene_index, chosen = draw(order[start : start + 16], gen)
         per_token = fits.prompt_head_features(
             model, pts.to(dev), instructions, scene_index.to(dev), per_token=True
@@ -334,6 +336,42 @@ def text_fit_instructions(
     return out
 
 
+def _states_key(model, instructions: Sequence[str]) -> str:
+    """A digest of what the affordance-token states depend on (llm_input none): the language
+    model's configuration and every tensor of it (base weights, LoRA, the <AFF_j> rows), and
+    the instructions."""
+    lm = model.language_model
+    digest = hashlib.sha256(json.dumps(to_dict(lm.config), sort_keys=True).encode())
+    for name, tensor in sorted(lm.state_dict().items()):
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().contiguous().view(-1).view(torch.uint8).numpy())
+    for text in instructions:
+        digest.update(text.encode() + b"\0")
+    return digest.hexdigest()[:32]
+
+
+def cached_token_states(model, points, instructions, *, progress=True) -> torch.Tensor:
+    """:func:`affordance_token_states`, kept in ``$VOXAFFORD_CACHE/token_states`` under a digest
+    of the language model's weights and the instructions (:func:`_states_key`), so that a
+    resumed stage 2 and the ablations from the same stage 1 compute them once. A file that
+    does not load, or holds other shapes, is computed again."""
+    path = default_cache_dir() / "token_states" / f"{_states_key(model, instructions)}.pt"
+    if path.is_file():
+        try:
+            states = torch.load(path, map_location="cpu", weights_only=True)
+            if isinstance(states, torch.Tensor) and states.dim() == 3:
+                if states.shape[0] == len(instructions) and torch.isfinite(states).all():
+                    return states
+        except Exception:  # a partial or corrupt file: compute it again
+            pass
+    states = affordance_token_states(model, points, instructions, progress=progress)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    torch.save(states, tmp)
+    os.replace(tmp, path)
+    return states
+
+
 @torch.no_grad()
 def affordance_token_states(
     model, points: torch.Tensor, instructions: Sequence[str], *, batch: int = 64, progress=True
@@ -388,7 +426,7 @@ def _fit_token_projection_on_text(cfg, model, accelerator, data, part_prompts) -
     was_training = model.training
     model.eval()
     pts = data.draw([0], torch.Generator().manual_seed(cfg.seed))[0].to(dev)
-    states = affordance_token_states(
+    states = cached_token_states(
         model, pts, [t for t, _, _ in items], progress=accelerator.is_main_process
     )
     bar = tqdm(

@@ -382,38 +382,61 @@ def test_prompt_alignment_pulls_the_prompts_to_their_parts(
 
 
 def test_text_fit_trains_the_token_projection_on_instructions_alone(
-    full_run, mini_data, tmp_path, capsys
+    full_run, mini_data, tmp_path, capsys, monkeypatch
 ):
+    monkeypatch.setenv("VOXAFFORD_CACHE", str(tmp_path / "cache"))
     out, _ = full_run
     run_dir = _with_stage0_of(out, tmp_path / "text")
     base = _cfg(mini_data, run_dir, "stage1.prompt=part_embedding", "llm_input=none")
     run(base, stages=[1], progress=False)
     s2 = dict(steps=1, lr=1e-12, lambda_align=1.0, fit_prompt_head=True)
-    least_squares = _variant(base, tmp_path / "ls", 2, **s2)
-    shutil.copytree(run_dir / "stage1", tmp_path / "ls" / "stage1")
-    run(least_squares, stages=[2], progress=False)
     text = _variant(
         base,
         run_dir,
         2,
         **s2,
         text_fit_instructions=96,
-        text_fit_steps=150,
+        text_fit_steps=400,
         prompt_mean_share=0.5,
         fit_fusion=True,
     )
     capsys.readouterr()
     final = run(text, stages=[2], progress=False)
     printed = capsys.readouterr().out
-    fitted = re.search(r"fitted to 96 instructions \((\d+) targets\).*their own ([0-9.]+)", printed)
-    # The tiny LLM's states tell most of the 96 instructions apart: the projection learns
-    # their own target among their category's 3-5 (chance: about a quarter).
+    fitted = re.search(r"fitted to 96 instructions \((\d+) targets\): loss ([0-9.]+)", printed)
+    # Each instruction's prompt ends nearer its own target than the best constant prompt
+    # (the targets' mean: relative squared error 1); an untrained projection is far above.
     assert fitted is not None and int(fitted.group(1)) >= 8, printed
-    assert float(fitted.group(2)) > 0.6
+    assert float(fitted.group(2)) < 0.9
     assert "text-fitted prompt head" in printed and "fusion fitted" in printed
-    first = json.loads((run_dir / "log.jsonl").read_text().splitlines()[-1])
-    ls_first = json.loads((tmp_path / "ls" / "log.jsonl").read_text().splitlines()[-1])
-    assert first["align"] < ls_first["align"], (first["align"], ls_first["align"])
+    # The instructions' token states were kept, keyed on the LLM and the instructions; a
+    # second run reads them (a corrupt file is computed again) and fits the same projection.
+    kept = list((tmp_path / "cache" / "token_states").glob("*.pt"))
+    assert len(kept) == 1
+    again_dir = tmp_path / "again"
+    shutil.copytree(run_dir / "stage1", again_dir / "stage1")
+    calls = []
+    monkeypatch.setattr(
+        train_module,
+        "affordance_token_states",
+        lambda *a, **k: calls.append(1) or torch.zeros(96, 3, 8),
+    )
+    again = run(dataclasses.replace(text, output_dir=str(again_dir)), stages=[2], progress=False)
+    assert not calls
+    assert torch.equal(
+        _weights(again)["token_projection.mlp.layers.0.weight"],
+        _weights(final)["token_projection.mlp.layers.0.weight"],
+    )
+    monkeypatch.undo()
+    kept[0].write_bytes(b"truncated")
+    monkeypatch.setenv("VOXAFFORD_CACHE", str(tmp_path / "cache"))
+    shutil.rmtree(again_dir / "stage2")
+    (again_dir / "model").exists() and shutil.rmtree(again_dir / "model")
+    again = run(dataclasses.replace(text, output_dir=str(again_dir)), stages=[2], progress=False)
+    assert torch.equal(
+        _weights(again)["token_projection.mlp.layers.0.weight"],
+        _weights(final)["token_projection.mlp.layers.0.weight"],
+    )
     weights, start = _weights(final), _weights(run_dir / "stage1" / "model")
     assert not torch.equal(
         weights["token_projection.mlp.layers.0.weight"],
