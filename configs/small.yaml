@@ -54,7 +54,13 @@ stage2:
   # The LLM side stays as it is (LoRA at its zero start): on this CPU budget, training it makes
   # every query's <AFF_j> state alike within a few dozen steps (docs/results.md).
   frozen_groups: [lora, aff_tokens, scene_projector]
-  fit_prompt_head: true  # least-squares start of the token projection onto stage 1's part prompts
+  fit_prompt_head: true  # start the token projection at stage 1's part prompts ...
+  text_fit_instructions: 8000  # ... trained on 8000 fresh training instructions, text only
+  text_fit_steps: 1500   # (the LLM reads no points): on other draws of the grammar a query's
+                         # prompt is nearest its own parts' for 90 % with 4000 of them, 73 %
+                         # after stage 2 from a least-squares start of the last layer on the
+                         # shapes' 1413 queries; the share grew with their number
+                         # (docs/results.md)
   batch_size: 2
   queries_per_shape: 4   # up to 4 affordances of each shape in one step
   lr: 0.0003             # fusion, f_PB, f_AFD

@@ -26,7 +26,9 @@ stage2:
   # The LLM side stays as it is (LoRA at its zero start): on this CPU budget, training it makes
   # every query's <AFF_j> state alike within a few dozen steps (docs/results.md).
   frozen_groups: [lora, aff_tokens, scene_projector]
-  fit_prompt_head: true  # least-squares start of the token projection onto stage 1's part prompts
+  fit_prompt_head: true  # the token projection started at stage 1's part prompts, trained on
+  text_fit_instructions: 8000  # 8000 fresh training instructions, text only, as the full run
+  text_fit_steps: 1500
   prompt_teacher: runs/small/stage1/part_prompts.safetensors  # the full run's stage 1
   batch_size: 2
   queries_per_shape: 4   # up to 4 affordances of each shape in one step

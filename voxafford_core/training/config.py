@@ -300,6 +300,15 @@ class TrainConfig:
                 "stage1.fit_prompt_head, fit_fusion and unnamed_fraction are stage-2 options "
                 "(stage 1 asks for parts by name)"
             )
+        if s2.fit_fusion:
+            if not (s2.fit_prompt_head and s2.prompt_mean_share > 0):
+                raise ValueError(
+                    "stage2.fit_fusion needs fit_prompt_head and prompt_mean_share > 0: the "
+                    "fusion reaches the prompt through its token aggregation, which the head "
+                    "fit sets"
+                )
+            if not self.use_fusion:
+                raise ValueError("stage2.fit_fusion needs use_fusion: true")
         if s1.text_fit_instructions:
             raise ValueError("stage1.text_fit_instructions is a stage-2 option")
         if s2.text_fit_instructions < 0 or s2.text_fit_steps < 1:
@@ -315,15 +324,6 @@ class TrainConfig:
                     "stage2.text_fit_instructions needs llm_input: none (with point tokens in "
                     "the LLM's input the token states depend on the cloud, not the text alone)"
                 )
-        if s2.fit_fusion:
-            if not (s2.fit_prompt_head and s2.prompt_mean_share > 0):
-                raise ValueError(
-                    "stage2.fit_fusion needs fit_prompt_head and prompt_mean_share > 0: the "
-                    "fusion reaches the prompt through its token aggregation, which the head "
-                    "fit sets"
-                )
-            if not self.use_fusion:
-                raise ValueError("stage2.fit_fusion needs use_fusion: true")
 
     def model_overrides(self) -> dict[str, Any]:
         """The overrides of :func:`voxafford_core.build.preset_config` this run asks for."""

@@ -137,6 +137,13 @@ def test_step_seeds_differ_per_step_stage_and_rank():
         (["use_fusion=false"], "fit_fusion needs use_fusion"),
         (["instructions=natural", "stage2.unnamed_fraction=0.5"], "'natural' leaves objects"),
         (["stage2.unnamed_fraction=0.5"], "'mixed' leaves objects unnamed itself"),
+        (["stage1.text_fit_instructions=10"], "text_fit_instructions is a stage-2 option"),
+        (["stage2.text_fit_steps=0"], "text_fit_steps >= 1"),
+        (
+            ["stage2.fit_prompt_head=false", "stage2.fit_fusion=false"],
+            "text_fit_instructions needs fit_prompt_head",
+        ),
+        (["llm_input=point"], "text_fit_instructions needs llm_input: none"),
     ],
 )
 def test_options_of_the_wrong_stage_are_refused_when_the_config_is_read(overrides, message):

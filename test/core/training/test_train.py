@@ -19,10 +19,13 @@ import torch
 from safetensors.torch import load_file
 
 from voxafford_core.checkpoint import load_checkpoint
+from voxafford_core.data.affordances import CATEGORY_AFFORDANCES
+from voxafford_core.data.grammar import contains_open_name, normalize
 from voxafford_core.data.instructions import object_phrase, unname_object
 from voxafford_core.predictor import AffordancePredictor
 from voxafford_core.training import train as train_module
 from voxafford_core.training.config import load_config
+from voxafford_core.training.data import stage2_hold_out
 from voxafford_core.training.train import (
     PART_PROMPTS_FILE,
     PartPrompts,
@@ -33,6 +36,7 @@ from voxafford_core.training.train import (
 )
 
 REPO = Path(__file__).resolve().parents[3]
+HELDOUT = REPO / "voxafford_core" / "data" / "heldout"
 
 
 def _variant(cfg, out, stage: int, **changes):
@@ -468,6 +472,24 @@ def test_text_fit_instructions_ask_only_for_the_items_pairs():
     assert all(t[0].isupper() and t[-1] in ".?!" for t, _, _ in items)
     again = train_module.text_fit_instructions(samples, 200, seed=0, style="mixed")
     assert again == items
+
+
+def test_text_fit_instructions_never_use_an_open_name_nor_a_held_out_phrasing():
+    # The text fit is a training path: over every training pair of the shipped recipe, none
+    # of its instructions may hold an OpenAD open-set name or a held-out phrasing.
+    pairs = [
+        (c, a)
+        for c, parts in CATEGORY_AFFORDANCES.items()
+        for a in parts
+        if (c, a) not in set(stage2_hold_out(True))
+    ]
+    samples = [SimpleNamespace(category=c, affordance=a) for c, a in pairs]
+    items = train_module.text_fit_instructions(samples, 4000, seed=0, style="mixed")
+    assert {(c, a) for _, c, a in items} == set(pairs)
+    queries = json.loads((HELDOUT / "natural_queries.json").read_text())["queries"]
+    held = [f" {normalize(q['text'])} " for q in queries]
+    assert [t for t, _, _ in items if contains_open_name(t)] == []
+    assert [t for t, _, _ in items if any(h in f" {normalize(t)} " for h in held)] == []
 
 
 def test_ablation_run_starts_from_another_runs_checkpoint(full_run, mini_data, tmp_path):
