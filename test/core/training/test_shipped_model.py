@@ -13,9 +13,10 @@ from voxafford_core.training.config import load_config
 
 CONFIG = Path(__file__).resolve().parents[3] / "configs" / "small.yaml"
 
-# Closed-vocabulary queries on four held-out shapes (17 queries; all-positive IoU 0.29); the
-# full evaluation (docs/results.md) gives closed-set full-view mIoU^i 52.8.
-MIN_HELD_OUT_IOU = 0.35
+# Closed-vocabulary queries on four held-out shapes (17 queries): the shipped model's mean IoU
+# is 0.63 (0.55 with the ridge-start prompt head, which this floor refuses), all-positive 0.29;
+# the full evaluation (docs/results.md) gives closed-set full-view mIoU^i 62.1.
+MIN_HELD_OUT_IOU = 0.58
 
 pytestmark = pytest.mark.skipif(
     not (DEFAULT_CHECKPOINT / "model.safetensors").is_file(),
