@@ -262,11 +262,7 @@ def fit_token_projection(
 
     def objective(rows):
         raw = projection(states[rows]).mean(dim=1)
-        mine = target_index[rows]
-        mse = (raw - targets[mine]).pow(2).mean() / scale
-        dist = torch.cdist(normalise(raw), target_prompts)
-        dist = dist.masked_fill(other_group[mine], float("inf"))
-        return mse, dist
+        return (raw - targets[target_index[rows]]).pow(2).mean() / scale, raw
 
     params = list(projection.mlp.parameters())
     was = [p.requires_grad for p in params]
@@ -291,8 +287,10 @@ def fit_token_projection(
         losses, hits = [], 0
         for start in range(0, q, 1024):
             rows = torch.arange(start, min(start + 1024, q), device=dev)
-            loss, dist = objective(rows)
+            loss, raw = objective(rows)
             losses.append(float(loss) * len(rows))
+            dist = torch.cdist(normalise(raw), target_prompts)
+            dist = dist.masked_fill(other_group[target_index[rows]], float("inf"))
             hits += int((dist.argmin(dim=1) == target_index[rows]).sum())
         model.prompt.reset_to_identity(norm_weight, norm_bias, share=aggregation_share)
     return {"loss": sum(losses) / q, "accuracy": hits / q}
