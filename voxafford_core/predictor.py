@@ -77,7 +77,7 @@ class AffordancePredictor:
         self._scenes: list[tuple[SceneEncoding, torch.Tensor]] = []
         # Built lazily and rebuilt when the weights change (see _sync).
         self._fingerprint: tuple | None = None
-        self._llm_modules: list[torch.nn.Module] = []
+        self._llm_modules: list[dict] = []  # the LLM side's non-empty parameter/buffer tables
         self._fused: FusedDecoder | None = None
         self._shared_prefix: list[tuple[torch.Tensor, torch.Tensor]] | None = None
         self._token_cache: OrderedDict[str, torch.Tensor] = OrderedDict()
@@ -200,17 +200,22 @@ class AffordancePredictor:
 
     def _llm_fingerprint(self) -> tuple:
         """Address, version and dtype of every LLM-side parameter and buffer, read from each
-        module's own tables: a tensor changed in place or replaced shows. The modules are
+        module's own tables: a tensor changed in place or replaced shows. The non-empty tables are
         listed once (walking ``parameters()`` through the ~1600 modules of the LoRA-wrapped LLM
         cost 10 ms per call); a model whose modules change (adapters added or removed) needs a
         new predictor."""
         if not self._llm_modules:
             parts = (self.model.language_model, self.model.token_projection)
-            self._llm_modules = [m for part in parts for m in part.modules()]
+            self._llm_modules = [
+                table
+                for part in parts
+                for m in part.modules()
+                for table in (m._parameters, m._buffers)
+                if table
+            ]
         return tuple(
             (t.data_ptr(), _version(t), t.dtype)
-            for m in self._llm_modules
-            for table in (m._parameters, m._buffers)
+            for table in self._llm_modules
             for t in table.values()
             if t is not None
         )

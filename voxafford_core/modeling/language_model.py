@@ -358,9 +358,9 @@ class _FusedLayer(nn.Module):
             torch.cat([_merged_weight(getattr(attn, n)) for n in ("q_proj", "k_proj", "v_proj")])
         )
         self.o = _linear(_merged_weight(attn.o_proj))
-        self.gate_up = _linear(
-            torch.cat([_merged_weight(mlp.gate_proj), _merged_weight(mlp.up_proj)])
-        )
+        # gate and up stay two products: one of twice the width ran slower here at ~20 tokens.
+        self.gate = _linear(_merged_weight(mlp.gate_proj))
+        self.up = _linear(_merged_weight(mlp.up_proj))
         self.down = _linear(_merged_weight(mlp.down_proj))
         self.register_buffer("norm_in", layer.input_layernorm.weight.detach().float().clone())
         self.register_buffer(
@@ -370,7 +370,8 @@ class _FusedLayer(nn.Module):
 
 class FusedDecoder(nn.Module):
     """An inference-only copy of a Llama decoder stack: LoRA merged into the base weights,
-    q/k/v and gate/up fused into one matrix product each, no cache objects or mask building.
+    q/k/v fused into one matrix product, rotary embedding applied to queries and keys at once,
+    the causal mask built once per pass, no cache objects.
 
     ``precision``: ``'float32'`` or ``'bfloat16'`` (linear layers and activations in bf16, norms
     in float32 as in Hugging Face). It computes what :meth:`AffordanceLanguageModel.forward_cached`
@@ -378,9 +379,12 @@ class FusedDecoder(nn.Module):
     model's weights do not reach it. :meth:`unsupported_reason` says whether it can stand in.
 
     Dynamic int8 quantisation of these layers (``torch.ao.quantization.quantize_dynamic``,
-    per-tensor activation scales) was measured and left out: on the shipped model it changed
-    half of the mask points, the activations' outlier channels leaving the other channels a
-    few int8 steps.
+    per-channel weight scales, one activation scale per tensor) was measured and left out: its
+    products ran 3.4x faster, but int8 in any one kind of projection moved the shipped model's
+    affordance tokens by 22-155 % of their norm (q/k/v 47 %, or 22 % with SmoothQuant scales
+    folded into the norm; o 24 %; gate/up 54 %, 34 % smoothed; down 155 %), the activations'
+    outlier channels leaving the other channels a few int8 steps. Weight-only int8 products
+    (``aten._weight_int8pack_mm``) ran no faster than float32 on an AVX2 CPU.
     """
 
     def __init__(self, lm: AffordanceLanguageModel, precision: str = "float32") -> None:
@@ -409,7 +413,7 @@ class FusedDecoder(nn.Module):
         self.eval()
         if precision == "bfloat16":
             for layer in self.layers:
-                for lin in (layer.qkv, layer.o, layer.gate_up, layer.down):
+                for lin in (layer.qkv, layer.o, layer.gate, layer.up, layer.down):
                     lin.to(torch.bfloat16)
 
     @staticmethod
@@ -435,9 +439,11 @@ class FusedDecoder(nn.Module):
         return ""
 
     def _norm(self, x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+        if x.dtype == torch.float32:
+            return F.rms_norm(x, weight.shape, weight, self.eps)
         h = x.float()
         h = h * torch.rsqrt(h.pow(2).mean(-1, keepdim=True) + self.eps)
-        return weight * h.to(x.dtype) if x.dtype == torch.float32 else (weight * h).to(x.dtype)
+        return (weight * h).to(x.dtype)
 
     def forward(
         self,
@@ -456,38 +462,49 @@ class FusedDecoder(nn.Module):
         q_len, length = embeds.shape[0], embeds.shape[1]
         p = 0 if past is None else past[0][0].shape[-2]
         nh, nkv, hd = self.num_heads, self.num_kv_heads, self.head_dim
+        group, half, rows = nh // nkv, hd // 2, q_len * length
         pos = torch.arange(p, p + length, device=embeds.device, dtype=torch.float32)
         freqs = pos[:, None] * self.inv_freq[None, :]
-        emb = torch.cat([freqs, freqs], dim=-1)
+        emb = torch.cat([freqs, freqs], dim=-1)[:, None, :]  # (L, 1, hd): every head alike
         cos = (emb.cos() * self.rope_scale).to(self.dtype)
         sin = (emb.sin() * self.rope_scale).to(self.dtype)
+        # Attention runs per key/value head over its group of query heads, the rows ordered
+        # (position, head in group); the causal mask is additive and built once per pass.
         keys = torch.arange(p + length, device=embeds.device)
-        mask = keys[None, :] <= (keys[p:, None])  # (L, P + L): key j visible from query i
-        x = embeds.to(self.dtype)
-        half = hd // 2
+        hidden_key = keys[None, :] > keys[p:, None]  # (L, P + L): key j after query i
+        mask = torch.zeros(hidden_key.shape, dtype=self.dtype, device=embeds.device)
+        mask = mask.masked_fill_(hidden_key, float("-inf")).repeat_interleave(group, dim=0)
+        mask = mask.expand(q_len * nkv, -1, -1).contiguous()
+        x = embeds.reshape(rows, -1).to(self.dtype, copy=True)  # the residual stream, 2-D
         cache: list[tuple[torch.Tensor, torch.Tensor]] = []
 
-        def rope(t: torch.Tensor) -> torch.Tensor:
-            rot = torch.cat([-t[..., half:], t[..., :half]], dim=-1)
-            return t * cos + rot * sin
-
         for i, layer in enumerate(self.layers):
-            h = self._norm(x, layer.norm_in)
-            q, k, v = layer.qkv(h).split([nh * hd, nkv * hd, nkv * hd], dim=-1)
-            q = rope(q.view(q_len, length, nh, hd).transpose(1, 2))
-            k = rope(k.view(q_len, length, nkv, hd).transpose(1, 2))
-            v = v.view(q_len, length, nkv, hd).transpose(1, 2)
+            qkv = layer.qkv(self._norm(x, layer.norm_in)).view(q_len, length, nh + 2 * nkv, hd)
+            # Rotary embedding of the query and key heads at once.
+            qk = qkv[:, :, : nh + nkv]
+            qk = torch.addcmul(qk * cos, torch.cat([-qk[..., half:], qk[..., :half]], -1), sin)
+            q = qk[:, :, :nh].reshape(q_len, length, nkv, group, hd).permute(0, 2, 1, 3, 4)
+            k = qk[:, :, nh:].transpose(1, 2)
+            v = qkv[:, :, nh + nkv :].transpose(1, 2)
             if past is not None:
                 pk, pv = past[i]
                 k = torch.cat([pk.to(k.dtype).expand(q_len, -1, -1, -1), k], dim=2)
                 v = torch.cat([pv.to(v.dtype).expand(q_len, -1, -1, -1), v], dim=2)
+            else:
+                k, v = k.contiguous(), v.contiguous()
             if return_cache:
                 cache.append((k, v))
-            a = F.scaled_dot_product_attention(
-                q, k, v, attn_mask=mask, scale=hd**-0.5, enable_gqa=nh != nkv
+            scores = torch.baddbmm(
+                mask,
+                q.reshape(q_len * nkv, length * group, hd),
+                k.view(q_len * nkv, -1, hd).transpose(1, 2),
+                alpha=hd**-0.5,
             )
-            x = x + layer.o(a.transpose(1, 2).reshape(q_len, length, nh * hd))
+            a = torch.bmm(torch.softmax(scores, dim=-1), v.view(q_len * nkv, -1, hd))
+            a = a.view(q_len, nkv, length, group, hd).permute(0, 2, 1, 3, 4).reshape(rows, -1)
+            x = torch.addmm(x, a, layer.o.weight.t())  # the residual added in the product
             h = self._norm(x, layer.norm_post)
-            gate, up = layer.gate_up(h).chunk(2, dim=-1)
-            x = x + layer.down(F.silu(gate) * up)
-        return self._norm(x, self.norm_out).float(), (cache if return_cache else None)
+            act = F.silu(layer.gate(h), inplace=True).mul_(layer.up(h))
+            x = torch.addmm(x, act, layer.down.weight.t())
+        out = self._norm(x, self.norm_out).float().view(q_len, length, -1)
+        return out, (cache if return_cache else None)
