@@ -136,6 +136,14 @@ class StageConfig:
         description="stage 2: the share of instructions that ask about 'the object' instead of "
         "naming its category (unname_object), so that the category must come from the geometry",
     )
+    negative_fraction: float = param(
+        0.0,
+        description="stage 2: the chance that each shape of a step is also asked, in the "
+        "instructions' style, for an affordance its category never carries in the training "
+        "data (never a held-out pair), with an all-zero target, so that the model learns to "
+        "mark nothing where nothing affords the request (OpenAD's class-level mIoU^c takes "
+        "each point's highest score over all 18 affordances)",
+    )
     prompt_teacher: str = param(
         "",
         description="stage 2: stage 1's part-prompt file for lambda_align and fit_prompt_head "
@@ -168,6 +176,7 @@ class StageConfig:
         check_choice(owner, "sampling", self.sampling, SAMPLINGS)
         check_range(owner, "prompt_mean_share", self.prompt_mean_share, 0.0, 0.99)
         check_range(owner, "unnamed_fraction", self.unnamed_fraction, 0.0, 1.0)
+        check_range(owner, "negative_fraction", self.negative_fraction, 0.0, 1.0)
         if self.injection_lr_scale < 0:
             raise ValueError(
                 f"{owner}.injection_lr_scale must be >= 0, got {self.injection_lr_scale}"
@@ -311,6 +320,8 @@ class TrainConfig:
                 raise ValueError("stage2.fit_fusion needs use_fusion: true")
         if s1.text_fit_instructions:
             raise ValueError("stage1.text_fit_instructions is a stage-2 option")
+        if s1.negative_fraction:
+            raise ValueError("stage1.negative_fraction is a stage-2 option")
         if s2.text_fit_instructions < 0 or s2.text_fit_steps < 1:
             raise ValueError(
                 "stage2.text_fit_instructions must be >= 0 and text_fit_steps >= 1, got "

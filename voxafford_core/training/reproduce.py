@@ -9,7 +9,7 @@
 2. stage 0 (encoders) and stage 1 (part segmentation) of ``configs/small.yaml`` in ``WORK/s1``;
 3. stage 1 continued at half the rate from there (``WORK/s1b``), then stage 2 there: the model;
 4. ``--ablations``: stage 2 again from the same stage 1 with one thing changed
-   (:data:`ABLATIONS`: ``no_fusion``, ``lora``), each in ``WORK/NAME``;
+   (:data:`ABLATIONS`: ``no_fusion``, ``lora``, ``negatives``), each in ``WORK/NAME``;
 5. the evaluation: open, closed and ood splits in full and partial view, the natural-language
    held-out set, the real meshes' handle queries (an ablation: :data:`ABLATION_CELLS` and the
    real meshes); ``WORK/results.md`` and ``WORK/results.json`` gather them, each beside the
@@ -49,12 +49,17 @@ ABLATIONS: dict[str, tuple[str, tuple[str, ...]]] = {
         "with the LLM's LoRA trained (at stage2.query_lr_scale x lr, as the query path)",
         ("stage2.frozen_groups=[aff_tokens,scene_projector]",),
     ),
+    "negatives": (
+        "with negative requests (every shape also asked for an affordance its category never "
+        "carries, target all zero)",
+        ("stage2.negative_fraction=1.0",),
+    ),
 }
 #: The cells each ablation is compared with the model on, instance by instance.
 COMPARED = ("natural_full", "natural_partial")
 #: The held-out cells an ablation is evaluated on (the model is evaluated on every cell): the
-#: compared ones, and the closed and ood splits in full view.
-ABLATION_CELLS = (*COMPARED, "closed_full", "ood_full")
+#: compared ones, and the open, closed and ood splits in full view.
+ABLATION_CELLS = (*COMPARED, "open_full", "closed_full", "ood_full")
 
 
 def ablation_model(name: str) -> Path:

@@ -32,7 +32,7 @@ import torch.nn.functional as F
 from tqdm.auto import tqdm
 
 from voxafford_core.config import to_dict
-from voxafford_core.data.affordances import CATEGORY_AFFORDANCES
+from voxafford_core.data.affordances import AFFORDANCES, CATEGORY_AFFORDANCES
 from voxafford_core.data.instructions import as_instruction, training_instruction, unname_object
 from voxafford_core.data.shapes import CATEGORIES
 from voxafford_core.modeling.llm_source import default_cache_dir
@@ -488,6 +488,24 @@ def _fit_fusion(cfg, model, accelerator, batches, valid, targets, shape_of, part
     )
 
 
+def absent_affordances(
+    samples: Sequence, held_out: Sequence[tuple[str, str]] = ()
+) -> dict[str, list[str]]:
+    """Per category of ``samples``, the affordances (of :data:`AFFORDANCES`, in that order)
+    that none of its samples carries, that the shape generator does not give it
+    (``CATEGORY_AFFORDANCES``) and that are not ``held_out`` for it: what a negative request
+    may ask of its shapes."""
+    present: dict[str, set[str]] = {}
+    for s in samples:
+        present.setdefault(s.category, set(CATEGORY_AFFORDANCES.get(s.category, {})))
+        present[s.category].add(s.affordance)
+    held = {tuple(p) for p in held_out}
+    return {
+        c: [a for a in AFFORDANCES if a not in have and (c, a) not in held]
+        for c, have in sorted(present.items())
+    }
+
+
 def _alignment(prompt: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
     """Mean squared distance of ``prompt (Q, D)`` to ``target (Q, D)`` over the ``valid`` rows."""
     if not bool(valid.any()):
@@ -511,17 +529,20 @@ class _StageData:
             self.items = _trim(stage1_items(cfg.data_dir, seed=cfg.seed), cfg.max_samples)
             self.groups = group_items([it.group for it in self.items])
         else:
+            held_out = stage2_hold_out(cfg.hold_out_ood)
             self.dataset = stage2_dataset(
                 cfg.data_dir,
                 include_partial=cfg.include_partial,
                 seed=cfg.seed,
                 instructions=cfg.instructions,
-                hold_out=stage2_hold_out(cfg.hold_out_ood),
+                hold_out=held_out,
             )
+            self.absent = absent_affordances(self.dataset.samples, held_out)
             if cfg.max_samples:
                 self.dataset.samples = self.dataset.samples[: cfg.max_samples]
             self.groups = affordance_groups(self.dataset)
         self.unnamed = stage == 2 and self.sc.unnamed_fraction > 0
+        self.style = cfg.instructions
 
     def fetch(self, i: int) -> tuple[np.ndarray, str, np.ndarray]:
         """Item ``i``'s points ``(N, 3)``, instruction and per-point target ``(N,)``."""
@@ -531,9 +552,11 @@ class _StageData:
         it = self.dataset[i]
         return it["points"].numpy(), it["instruction"], it["target"].numpy()
 
-    def draw(self, picked, gen: torch.Generator):
+    def draw(self, picked, gen: torch.Generator, *, negatives: bool = False):
         """Points ``(B, num, 3)``, instructions, targets ``(Q, num)``, scene index ``(Q,)``
-        and the items drawn, for the shapes ``picked``."""
+        and the items drawn (-1 for a negative request), for the shapes ``picked``; with
+        ``negatives``, each shape is also asked, with chance ``negative_fraction``, for an
+        affordance its category never carries (:func:`absent_affordances`), target all zero."""
         sc = self.sc
         clouds, instructions, targets, scene_index, chosen = [], [], [], [], []
         for j, g in enumerate(picked):
@@ -549,6 +572,17 @@ class _StageData:
                 instructions.append(text)
                 targets.append(np.asarray(r[2], dtype=np.float32))
                 scene_index.append(j)
+            if negatives and sc.negative_fraction > 0:
+                category = self.dataset.samples[int(members[0])].category
+                absent = self.absent.get(category, ())
+                if absent and float(torch.rand((), generator=gen)) < sc.negative_fraction:
+                    affordance = absent[int(torch.randint(len(absent), (), generator=gen))]
+                    rng = np.random.default_rng(int(torch.randint(2**31 - 1, (), generator=gen)))
+                    text = training_instruction(category, affordance, rng, self.style)
+                    instructions.append(as_instruction(text))
+                    targets.append(np.zeros(len(rows[0][0]), dtype=np.float32))
+                    scene_index.append(j)
+                    chosen.append(-1)
         pts, picks = _stack_points(clouds, self.num_points, gen, sc.sampling)
         target = torch.stack([torch.from_numpy(t)[picks[j]] for t, j in zip(targets, scene_index)])
         return pts, instructions, target, torch.tensor(scene_index), chosen
@@ -575,7 +609,7 @@ class _MaskStep:
             rank=acc.process_index,
             world=acc.num_processes,
         )
-        pts, instructions, target, scene_index, chosen = data.draw(picked, gen)
+        pts, instructions, target, scene_index, chosen = data.draw(picked, gen, negatives=True)
         dev = acc.device
         target = target.to(dev)
         out = module(
@@ -592,7 +626,8 @@ class _MaskStep:
         if sc.lambda_align > 0:
             rows = torch.tensor(chosen, device=dev)
             teacher, valid = self.teachers
-            align = _alignment(out.aux["prompt"][:, 0], teacher[rows], valid[rows])
+            item = rows.clamp(min=0)  # a negative request (-1) has no parts to align with
+            align = _alignment(out.aux["prompt"][:, 0], teacher[item], valid[item] & (rows >= 0))
             loss = loss + sc.lambda_align * align
             logs["align"] = float(align.detach())
         return loss, logs

@@ -144,6 +144,8 @@ def test_step_seeds_differ_per_step_stage_and_rank():
             "text_fit_instructions needs fit_prompt_head",
         ),
         (["llm_input=point"], "text_fit_instructions needs llm_input: none"),
+        (["stage1.negative_fraction=0.5"], "negative_fraction is a stage-2 option"),
+        (["stage2.negative_fraction=1.5"], "negative_fraction"),
     ],
 )
 def test_options_of_the_wrong_stage_are_refused_when_the_config_is_read(overrides, message):

@@ -492,6 +492,86 @@ def test_text_fit_instructions_never_use_an_open_name_nor_a_held_out_phrasing():
     assert [t for t, _, _ in items if any(h in f" {normalize(t)} " for h in held)] == []
 
 
+def test_negative_requests_ask_what_the_category_never_carries():
+    samples = [
+        SimpleNamespace(category="mug", affordance="grasp"),
+        SimpleNamespace(category="knife", affordance="cut"),
+    ]
+    absent = train_module.absent_affordances(samples, [("mug", "pourable")])
+    assert set(absent) == {"mug", "knife"}
+    for category, asked in absent.items():
+        own = {s.affordance for s in samples if s.category == category}
+        carried = set(CATEGORY_AFFORDANCES[category]) | own
+        assert asked and not set(asked) & carried
+        assert asked == [a for a in train_module.AFFORDANCES if a in asked]  # a fixed order
+    assert "pourable" not in absent["mug"]  # held out: asked in evaluation, never a negative
+    assert "stab" in absent["mug"] and "stab" not in absent["knife"]
+
+
+def test_negative_requests_never_use_an_open_name_nor_a_held_out_phrasing():
+    # A negative request is a training path too: over every (category, absent affordance)
+    # pair of the shipped recipe, in its style, no instruction may hold an OpenAD open-set
+    # name or a held-out phrasing.
+    held_out = stage2_hold_out(True)
+    samples = [
+        SimpleNamespace(category=c, affordance=a)
+        for c, parts in CATEGORY_AFFORDANCES.items()
+        for a in parts
+        if (c, a) not in set(held_out)
+    ]
+    absent = train_module.absent_affordances(samples, held_out)
+    assert not {(c, a) for c, asked in absent.items() for a in asked} & set(held_out)
+    rng = np.random.default_rng(0)
+    texts = [
+        train_module.training_instruction(c, a, rng, "mixed")
+        for c, asked in absent.items()
+        for a in asked
+        for _ in range(6)
+    ]
+    queries = json.loads((HELDOUT / "natural_queries.json").read_text())["queries"]
+    held = [f" {normalize(q['text'])} " for q in queries]
+    assert len(texts) > 1000
+    assert [t for t in texts if contains_open_name(t)] == []
+    assert [t for t in texts if any(h in f" {normalize(t)} " for h in held)] == []
+
+
+def test_stage2_with_negative_requests_trains_on_all_zero_targets(
+    full_run, mini_data, tmp_path, monkeypatch
+):
+    out, _ = full_run
+    run_dir = _with_stage0_of(out, tmp_path / "neg")
+    base = _cfg(mini_data, run_dir, "stage1.prompt=part_embedding")
+    run(base, stages=[1], progress=False)
+    cfg = _variant(base, run_dir, 2, steps=3, lambda_align=1.0, negative_fraction=1.0)
+    data = train_module._StageData(cfg, 2, 64)
+    gen = torch.Generator().manual_seed(0)
+    picked = [0, 1]
+    _, plain, plain_target, _, plain_items = data.draw(picked, torch.Generator().manual_seed(0))
+    _, texts, target, scene, items = data.draw(picked, gen, negatives=True)
+    # Every shape is asked once more (negative_fraction 1), for nothing: target all zero.
+    assert -1 not in plain_items and items.count(-1) == len(picked)
+    assert len(texts) == len(plain) + len(picked)
+    negative = torch.tensor([i == -1 for i in items])
+    assert float(target[negative].abs().sum()) == 0 and float(plain_target.sum()) > 0
+    assert sorted(scene[negative].tolist()) == list(range(len(picked)))
+    # Stage 2 runs with them, the prompt alignment skipping their rows.
+    asked = []
+    original = train_module.training_instruction
+
+    def record(category, affordance, rng, style):
+        asked.append((category, affordance))
+        return original(category, affordance, rng, style)
+
+    monkeypatch.setattr(train_module, "training_instruction", record)
+    run(cfg, stages=[2], progress=False)
+    assert len(asked) == 3 * cfg.stage2.batch_size
+    assert all(a in data.absent[c] for c, a in asked)
+    records = [json.loads(line) for line in (run_dir / "log.jsonl").read_text().splitlines()]
+    logged = [r for r in records if r["stage"] == "stage2"]
+    assert len(logged) == 3
+    assert all(np.isfinite(r["loss"]) and np.isfinite(r["align"]) for r in logged)
+
+
 def test_ablation_run_starts_from_another_runs_checkpoint(full_run, mini_data, tmp_path):
     out, _ = full_run
     final = run(
