@@ -343,8 +343,11 @@ def evaluate(
     """Metrics and per-instance records.
 
     Metrics (percent): ``{"class": {...}, "instance": {...}, "all_positive": {"class",
-    "instance"}, "margin": {"class", "instance"}}``, the margin being the model minus the
-    all-positive baseline on the same clouds and instances; with a :class:`QuerySet` also
+    "instance"}, "margin": {"class", "instance"}, "class_present_only": {...}}``, the margin
+    being the model minus the all-positive baseline on the same clouds and instances, and
+    ``class_present_only`` the class level with the scores of the affordances a cloud does not
+    carry set to 0 (a diagnostic: what the answers to absent affordances cost); with a
+    :class:`QuerySet` also
     ``"by_family"``: ``{family: {"instances", "mIoU", "all_positive_mIoU"}}`` (instance level;
     ``"unnamed"`` gathers the phrasings that do not name the object).
 
@@ -366,6 +369,7 @@ def evaluate(
         InstanceMetrics(pred_threshold=PRED_THRESHOLD),
     )
     base_cls, base_inst = ClassMetrics(num_classes=len(OPENAD_CLASSES)), InstanceMetrics()
+    present_cls = ClassMetrics(num_classes=len(OPENAD_CLASSES))
     records = []
     for i, cloud in enumerate(tqdm(clouds, desc=f"eval {split}", disable=not progress)):
         index = cloud.position if cloud.position >= 0 else i
@@ -378,6 +382,8 @@ def evaluate(
             scores[a] = raw[k : k + len(group)].mean(axis=0)
             k += len(group)
         cls.update(class_labels(scores), cloud.labels)
+        present = np.isin(np.arange(len(AFFORDANCES)), [AFFORDANCES.index(a) for a in cloud.masks])
+        present_cls.update(class_labels(np.where(present[:, None], scores, 0.0)), cloud.labels)
         everything = all_positive_masks(raw.shape[1])
         base_cls.update_masks(everything, cloud.labels)
         for aff, gt in cloud.masks.items():
@@ -413,6 +419,7 @@ def evaluate(
         "margin": {
             level: {k: model[level][k] - base[level][k] for k in model[level]} for level in model
         },
+        "class_present_only": present_cls.compute(),
     }
     if isinstance(queries, QuerySet):
         metrics["by_family"] = _by_family(records)
@@ -464,6 +471,8 @@ def format_tables(metrics: dict, title: str = "") -> str:
     lines = [title] if title else []
     lines += ["| | mIoU^c | Acc^c | mAcc^c |", "| --- | ---: | ---: | ---: |"]
     lines += [row(name, m["class"], ckeys) for name, m in rows]
+    if "class_present_only" in metrics:
+        lines.append(row("absent affordances scored 0", metrics["class_present_only"], ckeys))
     lines += ["", "| | mIoU^i | mAcc^i | mPrec^i | mRec^i | mAP50^i |"]
     lines += ["| --- | ---: | ---: | ---: | ---: | ---: |"]
     lines += [row(name, m["instance"], ikeys) for name, m in rows]

@@ -55,6 +55,34 @@ def test_class_labels_take_the_argmax_or_none():
     assert class_labels(scores, threshold=0.7).tolist() == [0, 18, 1, 18]
 
 
+def test_class_level_without_the_absent_affordances_answers():
+    cloud = EvalCloud(
+        "s",
+        "mug",
+        "",
+        np.zeros((4, 3), np.float32),
+        np.array([0, 0, 1, 18]),
+        {"grasp": np.array([1.0, 1.0, 0.0, 0.0]), "contain": np.array([0.0, 0.0, 1.0, 0.0])},
+    )
+    # "cut" is no mug's affordance, but the model answers it on the first two points.
+    fake = FakePredictor(
+        [
+            {
+                "grasp": np.array([0.9, 0.7, 0.1, 0.0]),
+                "contain": np.array([0.0, 0.0, 0.8, 0.0]),
+                "cut": np.array([0.95, 0.95, 0.0, 0.0]),
+            }
+        ]
+    )
+    metrics, _ = evaluate(fake, [cloud], split="open", queries=_queries(), progress=False)
+    # As asked: [cut, cut, contain, none] -> grasp IoU 0, contain 1; cut 0/2 (a class of its
+    # own with no true point); without cut's answers: [grasp, grasp, contain, none], all right.
+    assert metrics["class"]["mIoU"] == pytest.approx(100 * 1.0 / 18, abs=1e-3)
+    assert metrics["class_present_only"]["mIoU"] == pytest.approx(100 * 2.0 / 18, abs=1e-3)
+    assert metrics["class_present_only"]["Acc"] == pytest.approx(100.0)
+    assert "| absent affordances scored 0 | 11.11 |" in format_tables(metrics)
+
+
 def test_metrics_of_a_hand_computed_case():
     cloud = EvalCloud(
         "s",
@@ -242,7 +270,8 @@ def test_cli_writes_json_and_renders(heldout, tmp_path, capsys):
         ]
     )
     saved = json.loads(out.read_text())
-    assert saved.keys() == {"class", "instance", "all_positive", "margin"} and saved == metrics
+    keys = {"class", "instance", "all_positive", "margin", "class_present_only"}
+    assert saved.keys() == keys and saved == metrics
     # --records keeps every instance's IoU, and their mean is the table's mIoU^i.
     lines = [json.loads(x) for x in (tmp_path / "res" / "records.jsonl").read_text().splitlines()]
     assert len(lines) == sum(len(c.masks) for c in load_clouds(heldout, "full"))
@@ -381,7 +410,7 @@ def test_cli_ood_split_with_the_natural_set(heldout, tmp_path, capsys) -> None:
     )  # fmt: skip
     saved = json.loads(out.read_text())
     assert saved == metrics and set(saved) == {
-        "class", "instance", "all_positive", "margin", "by_family"
+        "class", "instance", "all_positive", "margin", "class_present_only", "by_family"
     }  # fmt: skip
     lines = [json.loads(x) for x in records.read_text().splitlines()]
     assert {(r["category"], r["affordance"]) for r in lines} == {

@@ -253,9 +253,11 @@ def run_steps(steps: Sequence[Step], timings_path: Path) -> None:
 
 def _row(label: str, metrics: dict) -> str:
     m, b = metrics["instance"]["mIoU"], metrics["all_positive"]["instance"]["mIoU"]
+    present = metrics.get("class_present_only", {}).get("mIoU")
     return (
         f"| {label} | {m:.2f} | {b:.2f} | {m - b:+.2f} | {metrics['class']['mIoU']:.2f} | "
-        f"{metrics['all_positive']['class']['mIoU']:.2f} |"
+        f"{metrics['all_positive']['class']['mIoU']:.2f} | "
+        f"{'-' if present is None else f'{present:.2f}'} |"
     )
 
 
@@ -268,8 +270,9 @@ def summarise(work: Path, names: Sequence[str]) -> dict:
         lines += [
             f"### {name}",
             "",
-            "| held-out set | mIoU^i | all-positive | margin | mIoU^c | all-positive mIoU^c |",
-            "| --- | ---: | ---: | ---: | ---: | ---: |",
+            "| held-out set | mIoU^i | all-positive | margin | mIoU^c | all-positive mIoU^c "
+            "| mIoU^c, absent affordances scored 0 |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
         ]
         cells = [(f"{s}_{v}", f"{s}-set, {v} view") for s in SPLITS for v in VIEWS]
         cells += [(f"natural_{v}", f"natural-language queries, {v} view") for v in VIEWS]
@@ -285,6 +288,8 @@ def summarise(work: Path, names: Sequence[str]) -> dict:
                 "mIoU_c": metrics["class"]["mIoU"],
                 "all_positive_mIoU_c": metrics["all_positive"]["class"]["mIoU"],
             }
+            if "class_present_only" in metrics:
+                summary[name][key]["mIoU_c_absent_scored_0"] = metrics["class_present_only"]["mIoU"]
             lines.append(_row(label, metrics))
         real = json.loads((out / f"{name}_real_handles.json").read_text())
         summary[name]["real_handles"] = {

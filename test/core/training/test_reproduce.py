@@ -163,6 +163,8 @@ def test_summary_puts_every_figure_beside_the_all_positive_baseline(tmp_path):
             if name == "lora" and cell not in reproduce.ABLATION_CELLS:
                 continue  # an ablation is evaluated on fewer cells
             metrics = _metrics(40.0 + k, 30.0, 10.0 + k, 5.0)
+            if name == "model" and cell == "closed_full":
+                metrics["class_present_only"] = {"mIoU": 33.5}
             (out / f"{name}_{cell}.json").write_text(json.dumps(metrics))
         (out / f"{name}_real_handles.json").write_text(json.dumps(real))
     (tmp_path / "timings.json").write_text(json.dumps({"stage 1": 600.0, "stage 2": 1200.0}))
@@ -178,7 +180,9 @@ def test_summary_puts_every_figure_beside_the_all_positive_baseline(tmp_path):
     }
     assert set(summary["lora"]) == {*reproduce.ABLATION_CELLS, "real_handles"}
     table = (tmp_path / "results.md").read_text()
-    assert "| open-set, full view | 40.00 | 30.00 | +10.00 | 10.00 | 5.00 |" in table
+    assert "| open-set, full view | 40.00 | 30.00 | +10.00 | 10.00 | 5.00 | - |" in table
+    assert "| closed-set, full view | 42.00 | 30.00 | +12.00 | 12.00 | 5.00 | 33.50 |" in table
+    assert summary["model"]["closed_full"]["mIoU_c_absent_scored_0"] == 33.5
     assert "| natural-language queries, partial view | 47.00 | 30.00 | +17.00 |" in table
     assert "mean IoU 0.500 over 3 meshes (all-positive 0.250)" in table
     assert "| all | 30.0 |" in table
