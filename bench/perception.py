@@ -231,17 +231,20 @@ def service_latency(
     query-to-reply ms of ``~/detect_affordance`` (client to reply, over DDS) as
     ``"round_trip"`` and the median of each stage the node reports, with the shipped model (the
     untrained ``small`` preset, same architecture and cost, when no model is shipped yet).
+    For the new query it also times ``set_scene`` and ``query`` called from this thread on the
+    reply's object points (``outside_set_scene``, ``outside_query``), beside the node's own.
     The scene is ``bag``'s first capture (:func:`bag_clouds`), or the rendered ``scene``."""
     import threading
 
     import rclpy
+    import torch
     from rclpy.context import Context
     from rclpy.executors import MultiThreadedExecutor
     from rclpy.parameter import Parameter
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import PointCloud2
 
-    from msg_adapters.point_cloud2 import create_cloud
+    from msg_adapters.point_cloud2 import cloud_to_xyz, create_cloud
     from voxafford_core.predictor import DEFAULT_CHECKPOINT, AffordancePredictor
     from voxafford_interfaces.srv import DetectAffordance
     from voxafford_ros.affordance_node import AffordanceNode
@@ -303,6 +306,20 @@ def service_latency(
                     table.setdefault("round_trip", []).append((time.perf_counter() - t0) * 1e3)
                     for t in reply.timings:
                         table.setdefault(t.stage, []).append(t.ms)
+                if name == NEW_QUERY:
+                    # The same model work outside the node, from this thread, on the object
+                    # points the node just encoded: what the node's share costs.
+                    points = cloud_to_xyz(reply.cloud)
+                    with torch.inference_mode():
+                        t1 = time.perf_counter()
+                        predictor.set_scene(points)
+                        t2 = time.perf_counter()
+                        predictor.query(query)
+                        t3 = time.perf_counter()
+                    if k:
+                        table = samples[name]
+                        table.setdefault("outside_set_scene", []).append((t2 - t1) * 1e3)
+                        table.setdefault("outside_query", []).append((t3 - t2) * 1e3)
     finally:
         executor.shutdown(timeout_sec=5)
         node.destroy_node()
@@ -413,6 +430,13 @@ def main() -> None:
                 f"reply {stages['round_trip']:.1f} ms median, {stages['total']:.1f} ms in the node "
                 f"({parts})"
             )
+            if "outside_query" in stages:
+                scene_ms, query_ms = stages["outside_set_scene"], stages["outside_query"]
+                print(
+                    f"  the same object's set_scene and new query outside the node, this thread: "
+                    f"{scene_ms:.1f} and {query_ms:.1f} ms (in the node / outside: "
+                    f"{stages['set_scene'] / scene_ms:.2f} and {stages['query'] / query_ms:.2f})"
+                )
     first = service.get(SERVICE_QUERIES[0], {})
     named = service.get(SERVICE_QUERIES[1], {})
     new = service.get(NEW_QUERY, {})
