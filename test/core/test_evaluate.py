@@ -55,8 +55,9 @@ def test_class_labels_take_the_argmax_or_none():
     assert class_labels(scores, threshold=0.7).tolist() == [0, 18, 1, 18]
 
 
-def test_class_level_without_the_absent_affordances_answers():
-    cloud = EvalCloud(
+def _mug_cloud() -> EvalCloud:
+    """Four points: two grasp, one contain, one none."""
+    return EvalCloud(
         "s",
         "mug",
         "",
@@ -64,6 +65,10 @@ def test_class_level_without_the_absent_affordances_answers():
         np.array([0, 0, 1, 18]),
         {"grasp": np.array([1.0, 1.0, 0.0, 0.0]), "contain": np.array([0.0, 0.0, 1.0, 0.0])},
     )
+
+
+def test_class_level_without_the_absent_affordances_answers():
+    cloud = _mug_cloud()
     # "cut" is no mug's affordance, but the model answers it on the first two points.
     fake = FakePredictor(
         [
@@ -84,14 +89,7 @@ def test_class_level_without_the_absent_affordances_answers():
 
 
 def test_metrics_of_a_hand_computed_case():
-    cloud = EvalCloud(
-        "s",
-        "mug",
-        "",
-        np.zeros((4, 3), np.float32),
-        np.array([0, 0, 1, 18]),
-        {"grasp": np.array([1.0, 1.0, 0.0, 0.0]), "contain": np.array([0.0, 0.0, 1.0, 0.0])},
-    )
+    cloud = _mug_cloud()
     fake = FakePredictor(
         [{"grasp": np.array([0.9, 0.2, 0.1, 0.0]), "contain": np.array([0.0, 0.0, 0.8, 0.6])}]
     )
