@@ -144,6 +144,12 @@ class StageConfig:
         "mark nothing where nothing affords the request (OpenAD's class-level mIoU^c takes "
         "each point's highest score over all 18 affordances)",
     )
+    negative_style: str = param(
+        "same",
+        description="stage 2 with negative_fraction: the words of the negative requests, "
+        "'same' (the instructions' style) or 'templates' (the templates' words only, so that "
+        "no everyday request is ever answered with nothing)",
+    )
     prompt_teacher: str = param(
         "",
         description="stage 2: stage 1's part-prompt file for lambda_align and fit_prompt_head "
@@ -177,6 +183,7 @@ class StageConfig:
         check_range(owner, "prompt_mean_share", self.prompt_mean_share, 0.0, 0.99)
         check_range(owner, "unnamed_fraction", self.unnamed_fraction, 0.0, 1.0)
         check_range(owner, "negative_fraction", self.negative_fraction, 0.0, 1.0)
+        check_choice(owner, "negative_style", self.negative_style, ("same", "templates"))
         if self.injection_lr_scale < 0:
             raise ValueError(
                 f"{owner}.injection_lr_scale must be >= 0, got {self.injection_lr_scale}"

@@ -578,7 +578,8 @@ class _StageData:
                 if absent and float(torch.rand((), generator=gen)) < sc.negative_fraction:
                     affordance = absent[int(torch.randint(len(absent), (), generator=gen))]
                     rng = np.random.default_rng(int(torch.randint(2**31 - 1, (), generator=gen)))
-                    text = training_instruction(category, affordance, rng, self.style)
+                    style = self.style if sc.negative_style == "same" else "templates"
+                    text = training_instruction(category, affordance, rng, style)
                     instructions.append(as_instruction(text))
                     targets.append(np.zeros(len(rows[0][0]), dtype=np.float32))
                     scene_index.append(j)

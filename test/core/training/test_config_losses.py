@@ -146,6 +146,7 @@ def test_step_seeds_differ_per_step_stage_and_rank():
         (["llm_input=point"], "text_fit_instructions needs llm_input: none"),
         (["stage1.negative_fraction=0.5"], "negative_fraction is a stage-2 option"),
         (["stage2.negative_fraction=1.5"], "negative_fraction"),
+        (["stage2.negative_style=natural"], "negative_style"),
     ],
 )
 def test_options_of_the_wrong_stage_are_refused_when_the_config_is_read(overrides, message):

@@ -566,6 +566,18 @@ def test_stage2_with_negative_requests_trains_on_all_zero_targets(
     run(cfg, stages=[2], progress=False)
     assert len(asked) == 3 * cfg.stage2.batch_size
     assert all(a in data.absent[c] for c, a in asked)
+    # In the templates' words only, whatever the instructions' style.
+    styles = []
+    monkeypatch.setattr(
+        train_module,
+        "training_instruction",
+        lambda c, a, rng, style: styles.append(style) or original(c, a, rng, style),
+    )
+    templated = _variant(cfg, run_dir, 2, negative_style="templates")
+    train_module._StageData(dataclasses.replace(templated, instructions="mixed"), 2, 64).draw(
+        picked, torch.Generator().manual_seed(0), negatives=True
+    )
+    assert styles == ["templates"] * len(picked)
     records = [json.loads(line) for line in (run_dir / "log.jsonl").read_text().splitlines()]
     logged = [r for r in records if r["stage"] == "stage2"]
     assert len(logged) == 3
