@@ -237,7 +237,6 @@ def service_latency(
     import threading
 
     import rclpy
-    import torch
     from rclpy.context import Context
     from rclpy.executors import MultiThreadedExecutor
     from rclpy.parameter import Parameter
@@ -310,12 +309,11 @@ def service_latency(
                     # The same model work outside the node, from this thread, on the object
                     # points the node just encoded: what the node's share costs.
                     points = cloud_to_xyz(reply.cloud)
-                    with torch.inference_mode():
-                        t1 = time.perf_counter()
-                        predictor.set_scene(points)
-                        t2 = time.perf_counter()
-                        predictor.query(query)
-                        t3 = time.perf_counter()
+                    t1 = time.perf_counter()
+                    predictor.set_scene(points)
+                    t2 = time.perf_counter()
+                    predictor.query(query)
+                    t3 = time.perf_counter()
                     if k:
                         table = samples[name]
                         table.setdefault("outside_set_scene", []).append((t2 - t1) * 1e3)

@@ -542,7 +542,6 @@ class _StageData:
                 self.dataset.samples = self.dataset.samples[: cfg.max_samples]
             self.groups = affordance_groups(self.dataset)
         self.unnamed = stage == 2 and self.sc.unnamed_fraction > 0
-        self.style = cfg.instructions
 
     def fetch(self, i: int) -> tuple[np.ndarray, str, np.ndarray]:
         """Item ``i``'s points ``(N, 3)``, instruction and per-point target ``(N,)``."""
@@ -578,7 +577,7 @@ class _StageData:
                 if absent and float(torch.rand((), generator=gen)) < sc.negative_fraction:
                     affordance = absent[int(torch.randint(len(absent), (), generator=gen))]
                     rng = np.random.default_rng(int(torch.randint(2**31 - 1, (), generator=gen)))
-                    style = self.style if sc.negative_style == "same" else "templates"
+                    style = self.dataset.style if sc.negative_style == "same" else "templates"
                     text = training_instruction(category, affordance, rng, style)
                     instructions.append(as_instruction(text))
                     targets.append(np.zeros(len(rows[0][0]), dtype=np.float32))
