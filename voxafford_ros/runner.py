@@ -9,6 +9,7 @@ executor's shutdown (its threads joined) -> the node's ``close()`` -> ``destroy_
 
 from __future__ import annotations
 
+import faulthandler
 from collections.abc import Callable
 
 import rclpy
@@ -17,6 +18,9 @@ from rclpy.node import Node
 
 
 def run_node(factory: Callable[[], Node], name: str, *, threads: int = 1, args=None) -> None:
+    # A crash in native code (DDS, BLAS, torch) prints every thread's Python stack to stderr,
+    # so a segmentation fault leaves a trace in the node's log rather than a bare exit code.
+    faulthandler.enable()
     rclpy.init(args=args)
     node = None
     executor = None
@@ -46,10 +50,34 @@ def run_node(factory: Callable[[], Node], name: str, *, threads: int = 1, args=N
         if executor is not None:
             # Joins the executor's worker threads: one left waiting would keep the process
             # from exiting after Ctrl-C.
-            executor.shutdown(timeout_sec=5.0)
+            if not _stop_executor(executor, timeout_s=5.0) and node is not None:
+                # A callback is still running: destroying the node under it would crash the
+                # process; leave the node to the process's exit.
+                rclpy.logging.get_logger(name).warning(
+                    "a callback was still running 5 s after shutdown; exiting without "
+                    "destroying the node"
+                )
+                node = None
         if node is not None:
             close = getattr(node, "close", None)
             if close is not None:
                 close()
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+def _stop_executor(executor, *, timeout_s: float) -> bool:
+    """Shut ``executor`` down and wait up to ``timeout_s`` for the callbacks in flight; returns
+    whether they all finished.
+
+    rclpy 7.1's ``Executor.shutdown`` returns without waiting for them (its wait is skipped once
+    its own shutdown flag is set), and a MultiThreadedExecutor's pool still holds callbacks
+    queued before the shutdown, which then run on a destroyed node: either crashes the process
+    in native code. The queued ones are cancelled and the running ones waited for here.
+    """
+    executor.shutdown(timeout_sec=timeout_s)
+    pool = getattr(executor, "_executor", None)  # MultiThreadedExecutor's ThreadPoolExecutor
+    if pool is not None:
+        pool.shutdown(wait=False, cancel_futures=True)
+    tracker = getattr(executor, "_work_tracker", None)
+    return tracker is None or tracker.wait(timeout_s)

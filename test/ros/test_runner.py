@@ -1,5 +1,7 @@
 """run_node's shutdown: the executor's shutdown race is a clean exit, other errors are not."""
 
+import threading
+import time
 from typing import ClassVar
 
 import pytest
@@ -53,3 +55,37 @@ def test_the_same_error_while_running_is_raised(monkeypatch):
     with pytest.raises(RuntimeError, match="wait set"):
         runner.run_node(lambda: Node("runner_probe2"), "runner_probe2")
     assert not rclpy.ok()  # the finally block still shut rclpy down
+
+
+def test_the_node_outlives_the_callback_in_flight():
+    """Shut down while a callback runs: the node is destroyed after it returns, not under it
+    (rclpy's own executor shutdown does not wait, and the node's callbacks then crash in
+    native code)."""
+    events: list[str] = []
+    started = threading.Event()
+
+    class Slow(Node):
+        def __init__(self):
+            super().__init__("runner_slow")
+            self.create_timer(0.01, self.tick)
+
+        def tick(self):
+            events.append("start")
+            started.set()
+            time.sleep(0.5)
+            events.append("end")
+
+        def destroy_node(self):
+            events.append("destroy")
+            return super().destroy_node()
+
+    def stop():
+        assert started.wait(30.0)
+        rclpy.shutdown()  # as the SIGINT handler does
+
+    stopper = threading.Thread(target=stop)
+    stopper.start()
+    runner.run_node(Slow, "runner_slow", threads=2)
+    stopper.join()
+    assert events[-1] == "destroy" and events[-2] == "end", events
+    assert events.count("destroy") == 1
