@@ -76,3 +76,6 @@ stage2:
                          # step 1; at 0 its gates close and it changes no mask (docs/results.md)
   unnamed_fraction: 0.0  # the grammar leaves the object unnamed itself ("it", "this")
   fit_fusion: true       # W_j start at a least-squares fit (off zero) and the gates at 0.5
+presence:                # fitted after stage 2 on the frozen model (voxafford_core.training.presence):
+  instructions: 8000     # P(category | points) x P(affordance | request) x the categories'
+  steps: 1500            # affordances in the training data, each classifier reading one side

@@ -16,6 +16,7 @@ from typing import Any
 
 import torch
 
+from voxafford_core.data.affordances import AFFORDANCES
 from voxafford_core.modeling.config import (
     AblationConfig,
     DecoderConfig,
@@ -33,6 +34,7 @@ from voxafford_core.modeling.language_model import AffordanceLanguageModel
 from voxafford_core.modeling.llm_source import load_causal_lm, resolve_path
 from voxafford_core.modeling.point_backbone import PointTransformer
 from voxafford_core.modeling.point_encoder import PointBERT, load_ulip2_pointbert
+from voxafford_core.modeling.presence import PresenceHead
 from voxafford_core.modeling.propagation import AffordancePrompt, FeatureInjection
 from voxafford_core.modeling.voxafford import SceneProjector, TokenProjection, VoxAfford
 from voxafford_core.modeling.voxel_encoder import VoxelVQVAEEncoder, load_shapellm_vqvae_encoder
@@ -248,6 +250,16 @@ def _build(config: VoxAffordConfig) -> VoxAfford:
         injection=FeatureInjection(dim=d, num_heads=config.propagation.num_heads),
         point_backbone=PointTransformer(config=config.point_backbone, out_dim=d),
         decoder=AffordanceDecoder(config=config.decoder),
+        presence=(
+            PresenceHead(
+                categories=tuple(config.presence_categories),
+                affordances=len(AFFORDANCES),
+                point_dim=d,
+                token_dim=config.num_aff_tokens * d,
+            )
+            if config.presence_categories
+            else None
+        ),
     )
 
 

@@ -255,7 +255,8 @@ class Detection:
     front end's result (fused cloud, clusters, ``frames``: the cameras fused), present whenever
     perception ran; ``category`` is the object category the request named (``""``: none) and
     ``choice`` how the clusters matched it. ``timings``: stage -> milliseconds, stages adding
-    up to ``total``.
+    up to ``total``. ``presence``: the model's probability that the object affords the request
+    at all (the scores already include it; ``None`` for a model without a presence head).
     """
 
     success: bool
@@ -270,6 +271,7 @@ class Detection:
     warnings: list[str] = field(default_factory=list)
     category: str = ""
     choice: ObjectChoice | None = None
+    presence: float | None = None
 
     @property
     def cameras(self) -> list[str]:
@@ -474,7 +476,12 @@ class AffordanceDetector:
         try:
             self.predictor.set_scene(points)
             laps.lap("set_scene")
-            scores = np.asarray(self.predictor.query(query), dtype=np.float32)
+            presence = None
+            if getattr(self.predictor, "has_presence", False):
+                scores, presence = self.predictor.query(query, return_presence=True)
+            else:
+                scores = self.predictor.query(query)
+            scores = np.asarray(scores, dtype=np.float32)
             laps.lap("query")
         except ValueError as exc:
             return failure(f"the model rejected the input: {exc}", choice=choice)
@@ -488,6 +495,10 @@ class AffordanceDetector:
             f"threshold {threshold:.2f}; cluster {result.object_index} of "
             f"{len(result.clusters)}, {cameras} camera{'s' if cameras != 1 else ''} fused"
         )
+        if presence is not None:
+            message += f"; presence {presence:.2f}"
+            if presence < 0.5:
+                message += " (the model judges that this object does not afford the request)"
         laps.lap("mask")
         laps.finish()
         return Detection(
@@ -503,6 +514,7 @@ class AffordanceDetector:
             warnings=list(result.warnings),
             category=category,
             choice=choice,
+            presence=presence,
         )
 
 

@@ -346,8 +346,11 @@ def evaluate(
     "instance"}, "margin": {"class", "instance"}, "class_present_only": {...}}``, the margin
     being the model minus the all-positive baseline on the same clouds and instances, and
     ``class_present_only`` the class level with the scores of the affordances a cloud does not
-    carry set to 0 (a diagnostic: what the answers to absent affordances cost); with a
-    :class:`QuerySet` also
+    carry set to 0 (a diagnostic: what the answers to absent affordances cost). With a
+    predictor that has a presence head (``has_presence``; ``query(..., return_presence=True)``),
+    the class level labels each point with the affordance of the highest mask score times the
+    presence probability, and ``"class_masks_only"`` holds the class level of the mask scores
+    alone; the instance level always scores the masks. With a :class:`QuerySet` also
     ``"by_family"``: ``{family: {"instances", "mIoU", "all_positive_mIoU"}}`` (instance level;
     ``"unnamed"`` gathers the phrasings that do not name the object).
 
@@ -370,18 +373,33 @@ def evaluate(
     )
     base_cls, base_inst = ClassMetrics(num_classes=len(OPENAD_CLASSES)), InstanceMetrics()
     present_cls = ClassMetrics(num_classes=len(OPENAD_CLASSES))
+    masks_cls = ClassMetrics(num_classes=len(OPENAD_CLASSES))
     records = []
     for i, cloud in enumerate(tqdm(clouds, desc=f"eval {split}", disable=not progress)):
         index = cloud.position if cloud.position >= 0 else i
         texts, picked = _ask(cloud.category, split, queries, seed, index, name_object)
         flat = [t for group in texts for t in group]
         predictor.set_scene(cloud.points)
-        raw = np.asarray(predictor.query(flat), dtype=np.float64)
+        presence = None
+        if getattr(predictor, "has_presence", False):
+            raw, raw_presence = predictor.query(flat, return_presence=True)
+            presence = np.empty(len(AFFORDANCES))
+        else:
+            raw = predictor.query(flat)
+        raw = np.asarray(raw, dtype=np.float64)
         scores, k = np.empty((len(AFFORDANCES), raw.shape[1])), 0
         for a, group in enumerate(texts):
             scores[a] = raw[k : k + len(group)].mean(axis=0)
+            if presence is not None:
+                presence[a] = float(np.mean(raw_presence[k : k + len(group)]))
             k += len(group)
-        cls.update(class_labels(scores), cloud.labels)
+        if presence is None:
+            cls.update(class_labels(scores), cloud.labels)
+        else:
+            # Each point takes the affordance of the highest mask score times the probability
+            # that the object affords it at all; the masks alone are scored beside.
+            cls.update(class_labels(scores * presence[:, None]), cloud.labels)
+            masks_cls.update(class_labels(scores), cloud.labels)
         present = np.isin(np.arange(len(AFFORDANCES)), [AFFORDANCES.index(a) for a in cloud.masks])
         present_cls.update(class_labels(np.where(present[:, None], scores, 0.0)), cloud.labels)
         everything = all_positive_masks(raw.shape[1])
@@ -421,6 +439,8 @@ def evaluate(
         },
         "class_present_only": present_cls.compute(),
     }
+    if getattr(predictor, "has_presence", False):
+        metrics["class_masks_only"] = masks_cls.compute()
     if isinstance(queries, QuerySet):
         metrics["by_family"] = _by_family(records)
     return metrics, records
@@ -471,6 +491,8 @@ def format_tables(metrics: dict, title: str = "") -> str:
     lines = [title] if title else []
     lines += ["| | mIoU^c | Acc^c | mAcc^c |", "| --- | ---: | ---: | ---: |"]
     lines += [row(name, m["class"], ckeys) for name, m in rows]
+    if "class_masks_only" in metrics:
+        lines.append(row("masks alone, without presence", metrics["class_masks_only"], ckeys))
     if "class_present_only" in metrics:
         lines.append(row("absent affordances scored 0", metrics["class_present_only"], ckeys))
     lines += ["", "| | mIoU^i | mAcc^i | mPrec^i | mRec^i | mAP50^i |"]

@@ -16,6 +16,11 @@ the decoder. Both caches follow the weights: a tensor changed in place or replac
 at the next call (a change of the modules themselves, such as an adapter added, needs a new
 predictor).
 
+A checkpoint with a presence head (:class:`voxafford_core.modeling.presence.PresenceHead`, the
+shipped model) also says whether the object affords a request at all:
+``query(..., return_presence=True)`` returns that probability beside the scores (which it leaves
+as the mask decoder gives them), and :meth:`scene_category` the category the head sees.
+
 With ``samplings=K > 1`` the scene is encoded K times, farthest-point sampling starting at K
 points spread over the input, and ``query`` averages the K score maps, at K times the cost of
 the scene encoding and the decoder (and of the LLM when it reads scene tokens). It steadies a
@@ -37,6 +42,7 @@ from voxafford_core import DEFAULT_CHECKPOINT
 from voxafford_core.cpu import resolve_llm_precision
 from voxafford_core.data.instructions import as_instruction
 from voxafford_core.modeling.language_model import FusedDecoder
+from voxafford_core.modeling.presence import PresenceHead
 from voxafford_core.modeling.voxafford import SceneEncoding, VoxAfford
 from voxafford_core.point_ops import farthest_point_sample, nearest_neighbor_map
 
@@ -75,6 +81,8 @@ class AffordancePredictor:
         self.token_cache_size = token_cache_size
         # One (encoding, back index) per sampling of the current scene.
         self._scenes: list[tuple[SceneEncoding, torch.Tensor]] = []
+        # The presence head's category probabilities of the current scene (C,).
+        self._category_probs: torch.Tensor | None = None
         # Built lazily and rebuilt when the weights change (see _sync).
         self._fingerprint: tuple | None = None
         self._llm_modules: list[dict] = []  # the LLM side's non-empty parameter/buffer tables
@@ -150,6 +158,12 @@ class AffordancePredictor:
             raise ValueError(f"samplings must be an integer >= 1, got {value!r}")
         self._samplings = value
 
+    @property
+    def has_presence(self) -> bool:
+        """Whether the model has a presence head (whether ``query`` can say that the object
+        does not afford a request)."""
+        return self.model.presence is not None
+
     # ----------------------------------------------------------------------------- scene
     @property
     def has_scene(self) -> bool:
@@ -179,7 +193,23 @@ class AffordancePredictor:
                 self._attach_prefix(scene)
                 # Map every input point to its nearest sampled point; scores come from there.
                 scenes.append((scene, nearest_neighbor_map(full, sampled)))
+            probs = None
+            head = self.model.presence
+            if head is not None:
+                features = torch.cat([sc.features for sc, _ in scenes])
+                probs = head.category_probs(head.shape_features(features)).mean(dim=0)
         self._scenes = scenes
+        self._category_probs = probs
+
+    def scene_category(self) -> tuple[str, float] | None:
+        """The presence head's most probable category of the current scene and its probability
+        (``None`` without a presence head)."""
+        if not self._scenes:
+            raise ValueError("no scene set; call set_scene(points) first")
+        if self._category_probs is None:
+            return None
+        k = int(self._category_probs.argmax())
+        return self.model.presence.categories[k], float(self._category_probs[k])
 
     # ----------------------------------------------------------------------------- LLM state
     def _sync(self) -> bool:
@@ -288,10 +318,13 @@ class AffordancePredictor:
 
     def reset_scene(self) -> None:
         self._scenes = []
+        self._category_probs = None
 
     # ----------------------------------------------------------------------------- query
-    def query(self, text: str | Sequence[str]) -> np.ndarray:
-        """Per-point scores in [0, 1]: ``(N,)`` for a text, ``(Q, N)`` for a list of Q.
+    def query(self, text: str | Sequence[str], *, return_presence: bool = False):
+        """Per-point scores in [0, 1]: ``(N,)`` for a text, ``(Q, N)`` for a list of Q; with
+        ``return_presence`` also the presence head's probability that the object affords each
+        request (a float for a text, ``(Q,)`` for a list; ``None`` without a presence head).
 
         Each text is put in the training instructions' form first (:func:`as_instruction`:
         capitalised, ending in a full stop), so ``"grasp the mug by its handle"`` and
@@ -306,7 +339,7 @@ class AffordancePredictor:
             if not isinstance(t, str) or not t.strip():
                 raise ValueError(f"query text must be a non-empty string, got {t!r}")
         instructions = [as_instruction(t) for t in texts]
-        total, tokens = None, None
+        total, tokens, presence = None, None, None
         with torch.inference_mode():
             if self._sync():
                 # The LLM changed since set_scene: its prefix keys/values are stale.
@@ -319,8 +352,39 @@ class AffordancePredictor:
                 logits, _ = self.model.decode_tokens(scene, tokens)
                 scores = torch.sigmoid(logits.float())[:, back_index]
                 total = scores if total is None else total + scores
+            if return_presence and self._category_probs is not None:
+                head = self.model.presence
+                p = head(self._category_probs, head.token_features(tokens))
+                presence = p.cpu().numpy().astype(np.float32)
         out = (total / len(self._scenes)).cpu().numpy().astype(np.float32)
-        return out[0] if single else out
+        out = out[0] if single else out
+        if not return_presence:
+            return out
+        if presence is None:
+            return out, None
+        return out, (float(presence[0]) if single else presence)
+
+    def presence_inputs(self, text: str | Sequence[str]) -> tuple[torch.Tensor, torch.Tensor]:
+        """The presence head's inputs for the current scene: the shape features ``(S, F)``, one
+        row per sampling, and the requests' token features ``(Q, K D)``, what
+        :mod:`voxafford_core.training.presence` fits the head on."""
+        if not self._scenes:
+            raise ValueError("no scene set; call set_scene(points) before presence_inputs()")
+        texts = [text] if isinstance(text, str) else list(text)
+        instructions = [as_instruction(t) for t in texts]
+        with torch.inference_mode():
+            if self._sync():
+                for scene, _ in self._scenes:
+                    self._attach_prefix(scene)
+            scene = self._scenes[0][0]
+            tokens = self._tokens(scene, instructions) if instructions else None
+            shape = torch.cat(
+                [PresenceHead.shape_features(sc.features) for sc, _ in self._scenes]
+            ).clone()
+        token_features = (
+            PresenceHead.token_features(tokens).clone() if tokens is not None else torch.empty(0)
+        )
+        return shape, token_features
 
 
 def _version(t: torch.Tensor) -> int:

@@ -318,6 +318,12 @@ class VoxAffordConfig:
     seed: int = param(
         0, description="seed of randomly initialised parts, so a rebuild is identical"
     )
+    presence_categories: tuple[str, ...] = param(
+        (),
+        description="the categories of the presence head, which says whether the object affords "
+        "a request at all (empty: no head; fitted after stage 2 by "
+        "voxafford_core.training.presence)",
+    )
 
     def __post_init__(self) -> None:
         check_positive("VoxAffordConfig", "num_points", self.num_points)

@@ -19,6 +19,7 @@ from voxafford_core.modeling.fusion import VoxelMemory, VoxelTokenFusion
 from voxafford_core.modeling.language_model import AffordanceLanguageModel, SuffixBatch
 from voxafford_core.modeling.point_backbone import PointTransformer
 from voxafford_core.modeling.point_encoder import PointBERT
+from voxafford_core.modeling.presence import PresenceHead
 from voxafford_core.modeling.propagation import AffordancePrompt, FeatureInjection
 from voxafford_core.modeling.state import load_state_strict
 from voxafford_core.modeling.voxel_encoder import VoxelVQVAEEncoder
@@ -182,6 +183,7 @@ class VoxAfford(nn.Module):
         injection: FeatureInjection,
         point_backbone: PointTransformer,
         decoder: AffordanceDecoder,
+        presence: PresenceHead | None = None,
     ) -> None:
         super().__init__()
         self.config = config
@@ -195,6 +197,8 @@ class VoxAfford(nn.Module):
         self.injection = injection
         self.point_backbone = point_backbone
         self.decoder = decoder
+        # Not trained by stages 1-2: fitted on the frozen model afterwards.
+        self.presence = presence
         self.freeze_for_stage(2)
 
     # ----------------------------------------------------------------------------- parameters

@@ -209,6 +209,29 @@ def _stage2_default() -> StageConfig:
 
 
 @dataclass
+class PresenceConfig:
+    """The presence head, fitted on the frozen stage-2 model
+    (:mod:`voxafford_core.training.presence`): a category classifier on the training clouds'
+    point features and an affordance classifier on training instructions' affordance tokens."""
+
+    instructions: int = param(
+        8000,
+        description="training instructions the affordance classifier is fitted on (the same "
+        "draw as stage2.text_fit_instructions when equal, whose LLM states are then reused)",
+    )
+    steps: int = param(1500, description="full-batch AdamW steps of each classifier")
+    lr: float = param(1e-2, description="AdamW learning rate")
+    weight_decay: float = param(1e-3, description="AdamW weight decay")
+
+    def __post_init__(self) -> None:
+        owner = "PresenceConfig"
+        for name in ("instructions", "steps", "lr"):
+            check_positive(owner, name, getattr(self, name))
+        if self.weight_decay < 0:
+            raise ValueError(f"{owner}.weight_decay must be >= 0, got {self.weight_decay}")
+
+
+@dataclass
 class TrainConfig:
     """Everything one training run needs; a config file holds these fields."""
 
@@ -277,6 +300,9 @@ class TrainConfig:
         description="part-segmentation pretraining", factory=_stage1_default
     )
     stage2: StageConfig = param(description="affordance training", factory=_stage2_default)
+    presence: PresenceConfig = param(
+        description="the presence head fitted after stage 2", factory=PresenceConfig
+    )
 
     def __post_init__(self) -> None:
         owner = "TrainConfig"

@@ -7,14 +7,18 @@
 
 1. data: 440 training shapes (seed 1, two partial views each) and 110 held-out ones (seed 1000);
 2. stage 0 (encoders) and stage 1 (part segmentation) of ``configs/small.yaml`` in ``WORK/s1``;
-3. stage 1 continued at half the rate from there (``WORK/s1b``), then stage 2 there: the model;
+3. stage 1 continued at half the rate from there (``WORK/s1b``), then stage 2 there (the
+   masks), then the presence head fitted on that frozen model
+   (:mod:`voxafford_core.training.presence`): the model;
 4. ``--ablations``: stage 2 again from the same stage 1 with one thing changed
    (:data:`ABLATIONS`: ``no_fusion``, ``lora``, ``negatives``), each in ``WORK/NAME``;
 5. the evaluation: open, closed and ood splits in full and partial view, the natural-language
-   held-out set, the real meshes' handle queries (an ablation: :data:`ABLATION_CELLS` and the
-   real meshes); ``WORK/results.md`` and ``WORK/results.json`` gather them, each beside the
-   all-positive baseline, and the paired comparison of the model with each ablation on the
-   natural-language set.
+   held-out set, the real meshes' handle queries; the stage-2 model without the presence
+   head (``masks``) and each ablation on :data:`ABLATION_CELLS` and the real meshes.
+   ``WORK/results.md`` and ``WORK/results.json`` gather them, each beside the all-positive
+   baseline, with paired comparisons on the natural-language set: the model against its
+   masks alone (what the presence head costs the instances), and the masks against each
+   ablation (an ablation has no presence head, so like is compared with like).
 
 Every step is skipped when its output exists and a stage interrupted part-way resumes from its
 last saved state, so the command picks up where it stopped. ``WORK/timings.json`` keeps each
@@ -38,7 +42,8 @@ from voxafford_core import DEFAULT_CHECKPOINT
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "configs" / "small.yaml"
-MODEL = Path("s1b") / "stage2" / "model"  # the final checkpoint, inside WORK
+MODEL = Path("s1b") / "presence" / "model"  # the final checkpoint, inside WORK
+MASKS = Path("s1b") / "stage2" / "model"  # the same without the presence head
 #: Stage-2 variants at the same budget from the same stage 1: what each changes, as overrides.
 ABLATIONS: dict[str, tuple[str, tuple[str, ...]]] = {
     "no_fusion": (
@@ -140,8 +145,17 @@ def training_steps(work: Path, config: Path, *, ablations: Sequence[str] = ()) -
         ),
         Step(
             "stage 2: affordance instructions",
-            s1b / "stage2" / "model",
+            work / MASKS,
             train_cmd("2", s1b),
+        ),
+        Step(
+            "stage 3: the presence head",
+            work / MODEL,
+            _module(
+                "voxafford_core.training.presence",
+                *("--config", str(config), "--checkpoint", str(work / MASKS)),
+                *("--output", str(work / MODEL.parent), f"data_dir={train}"),
+            ),
         ),
     ]
     for name in ablations:
@@ -203,6 +217,13 @@ def evaluation_steps(
     return steps
 
 
+def comparisons(ablations: Sequence[str]) -> list[tuple[str, str]]:
+    """The paired comparisons ``(a, b)`` on :data:`COMPARED`, written to
+    ``WORK/results/compare_B.json``: the model against its masks alone, then the masks against
+    each ablation."""
+    return [("model", "masks"), *(("masks", name) for name in ablations)]
+
+
 def check_recipe(work: Path, config: Path) -> None:
     """Record ``config``'s training configuration in ``WORK/recipe.json`` on the first run, and
     refuse a later run with another one: finished steps of one recipe must not stand in for
@@ -254,15 +275,21 @@ def run_steps(steps: Sequence[Step], timings_path: Path) -> None:
 def _row(label: str, metrics: dict) -> str:
     m, b = metrics["instance"]["mIoU"], metrics["all_positive"]["instance"]["mIoU"]
     present = metrics.get("class_present_only", {}).get("mIoU")
+    masks = metrics.get("class_masks_only", {}).get("mIoU")
     return (
         f"| {label} | {m:.2f} | {b:.2f} | {m - b:+.2f} | {metrics['class']['mIoU']:.2f} | "
         f"{metrics['all_positive']['class']['mIoU']:.2f} | "
+        f"{'-' if masks is None else f'{masks:.2f}'} | "
         f"{'-' if present is None else f'{present:.2f}'} |"
     )
 
 
-def summarise(work: Path, names: Sequence[str]) -> dict:
-    """``WORK/results.md`` and ``WORK/results.json`` from the evaluation outputs."""
+def summarise(
+    work: Path, names: Sequence[str], pairs: Sequence[tuple[str, str]] | None = None
+) -> dict:
+    """``WORK/results.md`` and ``WORK/results.json`` from the evaluation outputs of ``names``
+    (the first evaluated on every cell) and the comparisons ``pairs`` ``(a, b)``, read from
+    ``compare_B.json`` (default: the first name against each other one)."""
     out = work / "results"
     summary: dict = {}
     lines = []
@@ -271,8 +298,8 @@ def summarise(work: Path, names: Sequence[str]) -> dict:
             f"### {name}",
             "",
             "| held-out set | mIoU^i | all-positive | margin | mIoU^c | all-positive mIoU^c "
-            "| mIoU^c, absent affordances scored 0 |",
-            "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+            "| mIoU^c, masks alone | mIoU^c, absent affordances scored 0 |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
         ]
         cells = [(f"{s}_{v}", f"{s}-set, {v} view") for s in SPLITS for v in VIEWS]
         cells += [(f"natural_{v}", f"natural-language queries, {v} view") for v in VIEWS]
@@ -290,6 +317,8 @@ def summarise(work: Path, names: Sequence[str]) -> dict:
             }
             if "class_present_only" in metrics:
                 summary[name][key]["mIoU_c_absent_scored_0"] = metrics["class_present_only"]["mIoU"]
+            if "class_masks_only" in metrics:
+                summary[name][key]["mIoU_c_masks_alone"] = metrics["class_masks_only"]["mIoU"]
             lines.append(_row(label, metrics))
         real = json.loads((out / f"{name}_real_handles.json").read_text())
         summary[name]["real_handles"] = {
@@ -303,16 +332,18 @@ def summarise(work: Path, names: Sequence[str]) -> dict:
             f"over {len(real['meshes'])} meshes (all-positive {real['all_positive_iou']:.3f}).",
             "",
         ]
-    for name in names[1:]:
+    if pairs is None:
+        pairs = [(names[0], name) for name in names[1:]]
+    for first, name in pairs:
         comparison = out / f"compare_{name}.json"
         if not comparison.exists():
             continue
         rows = json.loads(comparison.read_text())
         summary.setdefault("compare", {})[name] = rows
         lines += [
-            f"### the model against {name}, natural-language queries (paired over clouds)",
+            f"### {first} against {name}, natural-language queries (paired over clouds)",
             "",
-            f"| cells | instances | model | {name} | difference | 95 % interval |",
+            f"| cells | instances | {first} | {name} | difference | 95 % interval |",
             "| --- | ---: | ---: | ---: | ---: | --- |",
         ]
         lines += [
@@ -358,26 +389,27 @@ def main(argv: Sequence[str] | None = None) -> None:
     timings = work / "timings.json"
     check_recipe(work, Path(args.config))
     run_steps(training_steps(work, Path(args.config), ablations=args.ablations), timings)
-    names = ["model", *args.ablations]
+    names = ["model", "masks", *args.ablations]
     steps = evaluation_steps(work, work / MODEL, "model")
+    steps += evaluation_steps(work, work / MASKS, "masks", ABLATION_CELLS)
     for name in args.ablations:
         steps += evaluation_steps(work, work / ablation_model(name), name, ABLATION_CELLS)
     run_steps(steps, timings)
     records = work / "results"
-    for name in args.ablations:
-        if (records / f"compare_{name}.json").exists():
+    for a, b in comparisons(args.ablations):
+        if (records / f"compare_{b}.json").exists():
             continue
         subprocess.run(
             (
                 *_module("voxafford_core.compare", "--a"),
-                *(str(records / f"model_{c}.jsonl") for c in COMPARED),
+                *(str(records / f"{a}_{c}.jsonl") for c in COMPARED),
                 "--b",
-                *(str(records / f"{name}_{c}.jsonl") for c in COMPARED),
-                *("--names", "model", name, "--out", str(records / f"compare_{name}.json")),
+                *(str(records / f"{b}_{c}.jsonl") for c in COMPARED),
+                *("--names", a, b, "--out", str(records / f"compare_{b}.json")),
             ),
             check=True,
         )
-    summarise(work, names)
+    summarise(work, names, comparisons(args.ablations))
     print((work / "results.md").read_text())
     if args.ship:
         shutil.copytree(work / MODEL, DEFAULT_CHECKPOINT, dirs_exist_ok=True)

@@ -53,9 +53,17 @@ def test_recipe_continues_stage_1_then_runs_stage_2_and_the_ablation_from_the_sa
     cont = steps["stage 1 continued at half the rate"]
     assert f"init_from={s1 / 'model'}" in cont.argv
     assert f"stage1.prompt_teacher={s1 / 'part_prompts.safetensors'}" in cont.argv
-    final = steps["stage 2: affordance instructions"]
-    assert final.output == tmp_path / reproduce.MODEL
-    assert _arg(final, "--stage") == "2" and Path(_arg(final, "--output")) == tmp_path / "s1b"
+    stage2 = steps["stage 2: affordance instructions"]
+    assert stage2.output == tmp_path / reproduce.MASKS
+    assert _arg(stage2, "--stage") == "2" and Path(_arg(stage2, "--output")) == tmp_path / "s1b"
+    # The shipped model: the presence head fitted on that frozen stage-2 model.
+    final = steps["stage 3: the presence head"]
+    assert "voxafford_core.training.presence" in final.argv
+    assert Path(_arg(final, "--checkpoint")) == tmp_path / reproduce.MASKS
+    assert final.output == tmp_path / reproduce.MODEL != stage2.output
+    assert Path(_arg(final, "--output")) / "model" == final.output
+    names = list(steps)
+    assert names.index("stage 3: the presence head") == names.index(stage2.name) + 1
     for name, override in [
         ("no_fusion", "use_fusion=false"),
         ("lora", "stage2.frozen_groups=[aff_tokens,scene_projector]"),
@@ -93,6 +101,27 @@ def test_every_training_step_parses_as_train_reads_it(tmp_path):
             assert "lora" not in cfg.stage2.frozen_groups
         if step.name.startswith("ablation no_fusion"):
             assert not cfg.use_fusion and not cfg.stage2.fit_fusion
+
+
+def test_the_presence_step_parses_as_the_fit_reads_it(tmp_path):
+    from voxafford_core.training.presence import _parse
+
+    (step,) = [
+        s for s in reproduce.training_steps(tmp_path, reproduce.CONFIG) if "presence" in s.name
+    ]
+    (tmp_path / reproduce.MASKS).mkdir(parents=True)
+    (tmp_path / reproduce.MASKS / "config.json").write_text("{}")
+    cfg, _ = _parse(list(step.argv[3:]))
+    assert cfg.data_dir == str(tmp_path / "data" / "train")
+    assert cfg == load_config(reproduce.CONFIG, [f"data_dir={cfg.data_dir}"])
+
+
+def test_comparisons_pair_the_model_with_its_masks_and_the_masks_with_each_ablation():
+    assert reproduce.comparisons(["no_fusion", "lora"]) == [
+        ("model", "masks"),
+        ("masks", "no_fusion"),
+        ("masks", "lora"),
+    ]
 
 
 def test_the_natural_recipe_differs_from_the_shipped_one_in_stage_2_only():
@@ -165,6 +194,7 @@ def test_summary_puts_every_figure_beside_the_all_positive_baseline(tmp_path):
             metrics = _metrics(40.0 + k, 30.0, 10.0 + k, 5.0)
             if name == "model" and cell == "closed_full":
                 metrics["class_present_only"] = {"mIoU": 33.5}
+                metrics["class_masks_only"] = {"mIoU": 7.25}
             (out / f"{name}_{cell}.json").write_text(json.dumps(metrics))
         (out / f"{name}_real_handles.json").write_text(json.dumps(real))
     (tmp_path / "timings.json").write_text(json.dumps({"stage 1": 600.0, "stage 2": 1200.0}))
@@ -180,9 +210,12 @@ def test_summary_puts_every_figure_beside_the_all_positive_baseline(tmp_path):
     }
     assert set(summary["lora"]) == {*reproduce.ABLATION_CELLS, "real_handles"}
     table = (tmp_path / "results.md").read_text()
-    assert "| open-set, full view | 40.00 | 30.00 | +10.00 | 10.00 | 5.00 | - |" in table
-    assert "| closed-set, full view | 42.00 | 30.00 | +12.00 | 12.00 | 5.00 | 33.50 |" in table
+    assert "| open-set, full view | 40.00 | 30.00 | +10.00 | 10.00 | 5.00 | - | - |" in table
+    assert (
+        "| closed-set, full view | 42.00 | 30.00 | +12.00 | 12.00 | 5.00 | 7.25 | 33.50 |" in table
+    )
     assert summary["model"]["closed_full"]["mIoU_c_absent_scored_0"] == 33.5
+    assert summary["model"]["closed_full"]["mIoU_c_masks_alone"] == 7.25
     assert "| natural-language queries, partial view | 47.00 | 30.00 | +17.00 |" in table
     assert "mean IoU 0.500 over 3 meshes (all-positive 0.250)" in table
     assert "| all | 30.0 |" in table

@@ -1,0 +1,78 @@
+"""Whether an object affords a request at all: the presence head.
+
+The mask decoder learns from requests that each training cloud can answer, so it marks some
+region for any request. Asked for every affordance of a cloud (the class-level OpenAD
+protocol: each point takes the affordance of its highest score), the answers to affordances a
+cloud lacks compete with the real ones. The presence head factors the question in two that
+each read one side only, so that neither the phrasing nor the shape has to be seen together
+with the other:
+
+    P(object affords request) = sum_c P(c | shape) sum_a P(a | request) carried[c, a]
+
+``P(c | shape)``: a linear classifier over the training categories on the point backbone's
+features of the scene (mean and max over points; the query plays no part); ``P(a | request)``:
+a linear classifier over the 18 affordances on the request's affordance tokens T (the shape
+plays no part: the shipped LLM reads the instruction only); ``carried``: which affordances the
+training data gives each category. Fitted on the frozen model after stage 2
+(:mod:`voxafford_core.training.presence`), it changes no mask.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+class PresenceHead(nn.Module):
+    """``PresenceHead(categories, affordances=18, point_dim=D, token_dim=K*D)``.
+
+    ``categories``: the names the category classifier tells apart, in order
+    (:attr:`categories`). Inputs are standardised with the statistics of the features the head
+    was fitted on (buffers).
+    """
+
+    def __init__(
+        self, *, categories: tuple[str, ...], affordances: int, point_dim: int, token_dim: int
+    ) -> None:
+        super().__init__()
+        if not categories:
+            raise ValueError("a presence head needs at least one category")
+        self.categories = tuple(categories)
+        shape_dim = 2 * point_dim
+        self.register_buffer("shape_mean", torch.zeros(shape_dim))
+        self.register_buffer("shape_inv_std", torch.ones(shape_dim))
+        self.register_buffer("token_mean", torch.zeros(token_dim))
+        self.register_buffer("token_inv_std", torch.ones(token_dim))
+        self.register_buffer("carried", torch.zeros(len(categories), affordances))
+        self.category = nn.Linear(shape_dim, len(categories))
+        self.affordance = nn.Linear(token_dim, affordances)
+
+    @staticmethod
+    def shape_features(point_features: torch.Tensor) -> torch.Tensor:
+        """``(B, 2 D)``: mean and max over the points of ``point_features (B, N, D)``."""
+        f = point_features.float()
+        return torch.cat([f.mean(dim=1), f.amax(dim=1)], dim=-1)
+
+    @staticmethod
+    def token_features(tokens: torch.Tensor) -> torch.Tensor:
+        """``(Q, K D)``: the affordance tokens ``(Q, K, D)`` side by side."""
+        return tokens.float().reshape(tokens.shape[0], -1)
+
+    def category_logits(self, shape_features: torch.Tensor) -> torch.Tensor:
+        return self.category((shape_features.float() - self.shape_mean) * self.shape_inv_std)
+
+    def affordance_logits(self, token_features: torch.Tensor) -> torch.Tensor:
+        return self.affordance((token_features.float() - self.token_mean) * self.token_inv_std)
+
+    def category_probs(self, shape_features: torch.Tensor) -> torch.Tensor:
+        """``(B, C)`` over :attr:`categories`."""
+        return torch.softmax(self.category_logits(shape_features), dim=-1)
+
+    def affordance_probs(self, token_features: torch.Tensor) -> torch.Tensor:
+        """``(Q, 18)`` over the affordances."""
+        return torch.softmax(self.affordance_logits(token_features), dim=-1)
+
+    def forward(self, category_probs: torch.Tensor, token_features: torch.Tensor) -> torch.Tensor:
+        """Presence probabilities ``(Q,)`` of the requests ``token_features (Q, K D)`` on the
+        scene of ``category_probs (C,)``."""
+        return (self.affordance_probs(token_features) @ self.carried.T) @ category_probs.float()
