@@ -221,3 +221,32 @@ def test_blas_threads_cap_numpy_blas_and_reject_negatives(scene, detector):
         assert blas_threads() == {2}
     with pytest.raises(ValueError, match="blas_threads"):
         DetectorConfig(blas_threads=-1)
+
+
+class PresencePredictor(CountingPredictor):
+    """The real predictor's masks with a fixed presence probability."""
+
+    has_presence = True
+
+    def __init__(self, predictor: AffordancePredictor, presence: float) -> None:
+        super().__init__(predictor)
+        self.presence = presence
+
+    def query(self, text: str, *, return_presence: bool = False):
+        scores = self.predictor.query(text)
+        return (scores, self.presence) if return_presence else scores
+
+
+@pytest.mark.parametrize(("presence", "judged_absent"), [(0.93, False), (0.07, True)])
+def test_the_answer_says_how_likely_the_object_affords_the_request(
+    scene, presence: float, judged_absent: bool
+) -> None:
+    predictor = PresencePredictor(AffordancePredictor.from_preset("tiny", seed=0), presence)
+    detector = AffordanceDetector(DetectorConfig(), predictor, scene.calibration)
+    d = detector.detect(scene.clouds, "cut with the mug")
+    assert d.success, d.message
+    assert d.presence == pytest.approx(presence)
+    assert f"presence {presence:.2f}" in d.message
+    assert ("does not afford" in d.message) == judged_absent
+    # The mask is the model's, whatever the presence: the caller decides what to do with it.
+    np.testing.assert_array_equal(d.mask, d.scores >= d.threshold)
