@@ -10,6 +10,7 @@ affordance_node:
     cloud_topics: [/camera_0/points, /camera_1/points, /camera_2/points]
     use_tf: true               # extrinsics from TF when tf2_ros is installed, else the file
     samplings: 1               # >1: average that many samplings of the object (steadier masks)
+    min_presence: 0.0          # >0: refuse requests the model judges the object does not afford
     perception:
       base_frame: panda_link0  # the frame of the fused cloud and of every result
       sync_slop_s: 0.05        # clouds within this many seconds are one capture

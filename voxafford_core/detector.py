@@ -216,6 +216,12 @@ class DetectorConfig:
         "(steadier masks, this many times the model time; AffordancePredictor.samplings)",
     )
     max_query_length: int = param(300, description="Longest accepted query, characters")
+    min_presence: float = param(
+        0.0,
+        description="Refuse a request whose presence probability (the model's estimate that the "
+        "object affords it at all; models with a presence head) is below this, with the reason "
+        "and no mask; 0: report the probability in the message only",
+    )
     blas_threads: int = param(
         1,
         description="Threads of NumPy's BLAS (OpenBLAS) in this process; 0: leave them as they "
@@ -243,6 +249,10 @@ class DetectorConfig:
         if self.max_query_length < 1:
             raise ValueError(
                 f"DetectorConfig.max_query_length must be >= 1, got {self.max_query_length}"
+            )
+        if not 0.0 <= self.min_presence <= 1.0:
+            raise ValueError(
+                f"DetectorConfig.min_presence must be in [0, 1], got {self.min_presence!r}"
             )
 
 
@@ -485,6 +495,14 @@ class AffordanceDetector:
             laps.lap("query")
         except ValueError as exc:
             return failure(f"the model rejected the input: {exc}", choice=choice)
+        if presence is not None and presence < self.config.min_presence:
+            return failure(
+                f"the model judges that the {category or 'object'} does not afford '{query}' "
+                f"(presence {presence:.2f}, below min_presence {self.config.min_presence:.2f}); "
+                "ask for another part or object, or lower min_presence",
+                choice=choice,
+                presence=presence,
+            )
         mask = scores >= threshold
         what = ""
         if choice is not None and choice.size is not None:

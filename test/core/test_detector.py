@@ -250,3 +250,16 @@ def test_the_answer_says_how_likely_the_object_affords_the_request(
     assert ("does not afford" in d.message) == judged_absent
     # The mask is the model's, whatever the presence: the caller decides what to do with it.
     np.testing.assert_array_equal(d.mask, d.scores >= d.threshold)
+
+
+def test_a_request_below_min_presence_is_refused_with_the_reason(scene) -> None:
+    predictor = PresencePredictor(AffordancePredictor.from_preset("tiny", seed=0), 0.07)
+    detector = AffordanceDetector(DetectorConfig(min_presence=0.2), predictor, scene.calibration)
+    d = detector.detect(scene.clouds, "cut with the mug")
+    assert not d.success and d.num_masked == 0
+    assert "does not afford 'cut with the mug'" in d.message and "min_presence" in d.message
+    assert d.presence == pytest.approx(0.07)
+    predictor.presence = 0.5
+    assert detector.detect(scene.clouds, "cut with the mug").success
+    with pytest.raises(ValueError, match="min_presence"):
+        DetectorConfig(min_presence=1.5)
