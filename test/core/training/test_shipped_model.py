@@ -76,3 +76,34 @@ def test_shipped_model_finds_affordances_on_held_out_shapes(held_out_shapes):
     assert len(ious) >= 15
     assert np.mean(ious) > MIN_HELD_OUT_IOU, np.mean(ious)
     assert np.mean(ious) > np.mean(all_positive) + 0.1, (np.mean(ious), np.mean(all_positive))
+
+
+def test_shipped_model_says_which_affordances_a_shape_lacks(held_out_shapes, mini_data):
+    """Its presence head: each held-out shape asked for what it carries and for what its
+    category never carries; the carried requests score higher, most above one half, and
+    most absent ones below (measured: 14 of 17 carried above one half, mean 0.82; 12 of 16
+    absent below, mean 0.29)."""
+    from voxafford_core.data.instructions import make_instruction
+    from voxafford_core.training.train import absent_affordances
+
+    pred = AffordancePredictor.from_checkpoint()
+    assert pred.has_presence
+    absent = absent_affordances(held_out_shapes)
+    rng = np.random.default_rng(1)
+    carried_p, absent_p = [], []
+    by_shape: dict[str, list] = {}
+    for s in held_out_shapes:
+        by_shape.setdefault(s.shape_id, []).append(s)
+    for samples in by_shape.values():
+        category = samples[0].category
+        asked = [s.affordance for s in samples] + absent[category][:4]
+        pred.set_scene(samples[0].points)
+        texts = [make_instruction(category, a, rng) for a in asked]
+        _, p = pred.query(texts, return_presence=True)
+        carried_p += list(p[: len(samples)])
+        absent_p += list(p[len(samples) :])
+    carried_p, absent_p = np.array(carried_p), np.array(absent_p)
+    assert len(absent_p) >= 12
+    assert np.mean(carried_p > 0.5) >= 0.75, carried_p
+    assert np.mean(absent_p < 0.5) >= 0.65, absent_p
+    assert carried_p.mean() > absent_p.mean() + 0.4
