@@ -277,8 +277,10 @@ class AffordancePredictor:
             return self.model.instruction_tokens(scene, instructions)
         lm = self.model.language_model
         suffix = lm.suffix_batch(instructions, truncate_after_aff=True, device=self.device)
-        hidden, _ = self._fused(lm.embed(suffix.ids).float(), scene.prefix_cache)
-        states = lm.gather_aff(hidden, suffix.aff_positions)
+        # Only the affordance tokens' states are read: the last layer runs for them alone.
+        states, _ = self._fused(
+            lm.embed(suffix.ids).float(), scene.prefix_cache, keep=suffix.aff_positions
+        )
         return self.model.token_projection(states.to(self.model.decoder.mask_token.weight.dtype))
 
     def _tokens(self, scene: SceneEncoding, instructions: list[str]) -> torch.Tensor:

@@ -451,14 +451,20 @@ class FusedDecoder(nn.Module):
         past: list[tuple[torch.Tensor, torch.Tensor]] | None = None,
         *,
         return_cache: bool = False,
+        keep: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, list[tuple[torch.Tensor, torch.Tensor]] | None]:
         """Causal pass over ``embeds (Q, L, H)`` after ``past`` (per layer ``(keys, values)``,
         ``(1 or Q, kv_heads, P, head_dim)``, rotated; ``None``: no prefix).
 
         Returns the final-norm hidden states ``(Q, L, H)`` (float32) and, with
         ``return_cache``, the per-layer keys/values of ``past`` plus these positions. Rows may be
-        right-padded: causal attention keeps padding out of every real position.
+        right-padded: causal attention keeps padding out of every real position. With ``keep
+        (Q, K)`` (positions into ``L``), only the states at those positions ``(Q, K, H)``: the
+        last layer's attention, output projection and MLP run for them alone (the keys and
+        values of every position are still computed).
         """
+        if keep is not None and return_cache:
+            raise ValueError("keep returns some positions only; it cannot build a cache")
         q_len, length = embeds.shape[0], embeds.shape[1]
         p = 0 if past is None else past[0][0].shape[-2]
         nh, nkv, hd = self.num_heads, self.num_kv_heads, self.head_dim
@@ -478,11 +484,14 @@ class FusedDecoder(nn.Module):
         x = embeds.reshape(rows, -1).to(self.dtype, copy=True)  # the residual stream, 2-D
         cache: list[tuple[torch.Tensor, torch.Tensor]] = []
 
+        last = len(self.layers) - 1
         for i, layer in enumerate(self.layers):
             qkv = layer.qkv(self._norm(x, layer.norm_in)).view(q_len, length, nh + 2 * nkv, hd)
             # Rotary embedding of the query and key heads at once.
             qk = qkv[:, :, : nh + nkv]
             qk = torch.addcmul(qk * cos, torch.cat([-qk[..., half:], qk[..., :half]], -1), sin)
+            if keep is not None and i == last:
+                return self._last_layer_at(layer, x, qk, qkv, past, keep, hidden_key), None
             q = qk[:, :, :nh].reshape(q_len, length, nkv, group, hd).permute(0, 2, 1, 3, 4)
             k = qk[:, :, nh:].transpose(1, 2)
             v = qkv[:, :, nh + nkv :].transpose(1, 2)
@@ -508,3 +517,38 @@ class FusedDecoder(nn.Module):
             x = torch.addmm(x, act, layer.down.weight.t())
         out = self._norm(x, self.norm_out).float().view(q_len, length, -1)
         return out, (cache if return_cache else None)
+
+    def _last_layer_at(self, layer, x, qk, qkv, past, keep, hidden_key) -> torch.Tensor:
+        """The last layer and the final norm at the positions ``keep (Q, K)`` only: ``(Q, K, H)``
+        float32. ``x`` is the residual stream ``(Q L, H)``, ``qk``/``qkv`` this layer's rotated
+        query-key heads and projections, ``hidden_key (L, P + L)`` the causal exclusions."""
+        q_len, length = qkv.shape[0], qkv.shape[1]
+        nh, nkv, hd = self.num_heads, self.num_kv_heads, self.head_dim
+        group, kk = nh // nkv, keep.shape[1]
+        k = qk[:, :, nh:].transpose(1, 2)
+        v = qkv[:, :, nh + nkv :].transpose(1, 2)
+        if past is not None:
+            pk, pv = past[-1]
+            k = torch.cat([pk.to(k.dtype).expand(q_len, -1, -1, -1), k], dim=2)
+            v = torch.cat([pv.to(v.dtype).expand(q_len, -1, -1, -1), v], dim=2)
+        at = keep.to(qk.device)
+        q = torch.gather(qk[:, :, :nh], 1, at[:, :, None, None].expand(-1, -1, nh, hd))
+        q = q.reshape(q_len, kk, nkv, group, hd).permute(0, 2, 1, 3, 4)
+        mask = torch.zeros((q_len, kk, hidden_key.shape[1]), dtype=self.dtype, device=qk.device)
+        mask.masked_fill_(hidden_key[at], float("-inf"))
+        mask = mask.repeat_interleave(group, dim=1)[:, None].expand(-1, nkv, -1, -1)
+        scores = torch.baddbmm(
+            mask.reshape(q_len * nkv, kk * group, -1),
+            q.reshape(q_len * nkv, kk * group, hd),
+            k.reshape(q_len * nkv, -1, hd).transpose(1, 2),
+            alpha=hd**-0.5,
+        )
+        a = torch.bmm(torch.softmax(scores, dim=-1), v.reshape(q_len * nkv, -1, hd))
+        a = a.view(q_len, nkv, kk, group, hd).permute(0, 2, 1, 3, 4).reshape(q_len * kk, -1)
+        width = x.shape[-1]
+        rows = torch.gather(x.view(q_len, length, width), 1, at[:, :, None].expand(-1, -1, width))
+        y = torch.addmm(rows.reshape(q_len * kk, width), a, layer.o.weight.t())
+        h = self._norm(y, layer.norm_post)
+        act = F.silu(layer.gate(h), inplace=True).mul_(layer.up(h))
+        y = torch.addmm(y, act, layer.down.weight.t())
+        return self._norm(y, self.norm_out).float().view(q_len, kk, -1)

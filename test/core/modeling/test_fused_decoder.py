@@ -94,3 +94,35 @@ def test_unknown_precision_and_unsupported_models_are_refused(model):
         llm = None
 
     assert "not a Hugging Face" in FusedDecoder.unsupported_reason(NotHF())
+
+
+@pytest.mark.parametrize("precision", ["float32", "bfloat16"])
+def test_the_last_layer_at_the_kept_positions_gives_those_positions_states(model, precision):
+    """``keep``: the affordance tokens' states of a padded batch, the last layer run for them
+    alone, equal the full pass's states there."""
+    lm = model.language_model
+    fused = FusedDecoder(lm, precision)
+    with torch.no_grad():
+        scene = model.encode_scene(cloud(1))
+        _, kv = fused(scene.prefix.float(), None, return_cache=True)
+        suffix = lm.suffix_batch(TEXTS, truncate_after_aff=True)
+        embeds = lm.embed(suffix.ids).float()
+        full, _ = fused(embeds, kv)
+        kept, cache = fused(embeds, kv, keep=suffix.aff_positions)
+        # Without a prefix too.
+        whole, _ = fused(embeds, None)
+        whole_kept, _ = fused(embeds, None, keep=suffix.aff_positions)
+    assert cache is None and kept.shape == (
+        len(TEXTS),
+        suffix.aff_positions.shape[1],
+        full.shape[-1],
+    )
+    tol = 1e-5 if precision == "float32" else 2e-2
+    scale = float(full.abs().max())
+    for a, b in (
+        (kept, lm.gather_aff(full, suffix.aff_positions)),
+        (whole_kept, lm.gather_aff(whole, suffix.aff_positions)),
+    ):
+        assert float((a - b).abs().max()) <= tol * scale
+    with pytest.raises(ValueError, match="cache"):
+        fused(embeds, kv, keep=suffix.aff_positions, return_cache=True)
