@@ -221,14 +221,28 @@ class PresenceConfig:
     )
     steps: int = param(1500, description="full-batch AdamW steps of each classifier")
     lr: float = param(1e-2, description="AdamW learning rate")
-    weight_decay: float = param(1e-3, description="AdamW weight decay")
+    weight_decay: float = param(1e-3, description="AdamW weight decay of the category classifier")
+    affordance_weight_decays: tuple[float, ...] = param(
+        (1e-3, 1e-2, 1e-1, 1.0),
+        description="candidate weight decays of the affordance classifier; the one that "
+        "carries best between the templates' words and the everyday grammar's is used (one "
+        "candidate: used as it is)",
+    )
+    transfer_instructions: int = param(
+        1000, description="instructions per grammar for choosing the affordance weight decay"
+    )
 
     def __post_init__(self) -> None:
         owner = "PresenceConfig"
-        for name in ("instructions", "steps", "lr"):
+        for name in ("instructions", "steps", "lr", "transfer_instructions"):
             check_positive(owner, name, getattr(self, name))
         if self.weight_decay < 0:
             raise ValueError(f"{owner}.weight_decay must be >= 0, got {self.weight_decay}")
+        if not self.affordance_weight_decays or min(self.affordance_weight_decays) < 0:
+            raise ValueError(
+                f"{owner}.affordance_weight_decays must be one or more values >= 0, got "
+                f"{self.affordance_weight_decays!r}"
+            )
 
 
 @dataclass

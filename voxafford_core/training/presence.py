@@ -12,7 +12,8 @@ are unchanged):
 - the affordance classifier, on the affordance tokens T of ``presence.instructions`` training
   instructions (:func:`train.text_fit_instructions`, stage 2's style; the same draw as the
   text fit when the counts agree, so its cached LLM states serve), labelled with the
-  affordance each asks for;
+  affordance each asks for, at the weight decay that carries best from the templates' words
+  to the everyday grammar's and back (:func:`choose_affordance_decay`);
 - the table: which affordances the training data gives each category (the held-out OOD pairs
   are not in it, as they are not in the data).
 
@@ -47,17 +48,21 @@ def fit_classifier(
     labels: torch.Tensor,
     held: torch.Tensor,
     pc: PresenceConfig,
+    *,
+    weight_decay: float | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, dict]:
     """Fit ``layer`` (in place) as a softmax classifier of ``features (M, F)`` standardised by
-    the statistics of the rows not ``held``, on those rows; returns the standardisation
-    ``(mean, inv_std)`` and the fit's and held-out rows' accuracy and loss."""
+    the statistics of the rows not ``held``, on those rows (AdamW at ``pc``'s rate and steps,
+    ``weight_decay`` or ``pc.weight_decay``); returns the standardisation ``(mean, inv_std)``
+    and the fit's and held-out rows' accuracy and loss."""
     if not bool(held.any()) or bool(held.all()):
         raise ValueError("a presence fit needs both fitted and held-out rows")
     x = features.float()
     mean = x[~held].mean(0)
     inv_std = 1.0 / (x[~held].std(0) + 1e-4)
     z = (x - mean) * inv_std
-    opt = torch.optim.AdamW(layer.parameters(), lr=pc.lr, weight_decay=pc.weight_decay)
+    decay = pc.weight_decay if weight_decay is None else weight_decay
+    opt = torch.optim.AdamW(layer.parameters(), lr=pc.lr, weight_decay=decay)
     for _ in range(pc.steps):
         opt.zero_grad()
         loss = torch.nn.functional.cross_entropy(layer(z[~held]), labels[~held])
@@ -119,17 +124,25 @@ def fit(cfg: TrainConfig, checkpoint: str | Path, output: str | Path, *, progres
     )
 
     # The affordances, from training instructions' tokens (text only: the LLM reads no scene).
-    items = text_fit_instructions(samples, pc.instructions, seed=cfg.seed, style=cfg.instructions)
     pts = data.draw([0], torch.Generator().manual_seed(cfg.seed))[0]
-    states = cached_token_states(model, pts, [t for t, _, _ in items], progress=progress)
-    with torch.no_grad():
-        tokens = model.token_projection(states.to(model.decoder.mask_token.weight.dtype))
-    token_features = PresenceHead.token_features(tokens)
-    labels = torch.tensor([AFFORDANCES.index(a) for _, _, a in items])
+
+    def token_features_of(items) -> tuple[torch.Tensor, torch.Tensor]:
+        states = cached_token_states(model, pts, [t for t, _, _ in items], progress=progress)
+        with torch.no_grad():
+            tokens = model.token_projection(states.to(model.decoder.mask_token.weight.dtype))
+        labels = torch.tensor([AFFORDANCES.index(a) for _, _, a in items])
+        return PresenceHead.token_features(tokens), labels
+
+    decay, transfer = choose_affordance_decay(
+        cfg, pc, samples, token_features_of, text_fit_instructions
+    )
+    items = text_fit_instructions(samples, pc.instructions, seed=cfg.seed, style=cfg.instructions)
+    token_features, labels = token_features_of(items)
     held_texts = torch.arange(len(items)) % 5 == 0
     head.token_mean, head.token_inv_std, affordance_report = _fitted(
-        head.affordance, token_features, labels, held_texts, pc
+        head.affordance, token_features, labels, held_texts, pc, weight_decay=decay
     )
+    affordance_report.update(weight_decay=decay, transfer_accuracy=transfer)
 
     model.presence = head.eval()
     model.config.presence_categories = categories
@@ -147,9 +160,43 @@ def fit(cfg: TrainConfig, checkpoint: str | Path, output: str | Path, *, progres
     return path
 
 
-def _fitted(layer, features, labels, held, pc):
-    mean, inv_std, report = fit_classifier(layer, features, labels, held, pc)
+def _fitted(layer, features, labels, held, pc, *, weight_decay=None):
+    mean, inv_std, report = fit_classifier(
+        layer, features, labels, held, pc, weight_decay=weight_decay
+    )
     return mean.detach(), inv_std.detach(), report
+
+
+def choose_affordance_decay(cfg, pc, samples, token_features_of, instructions_of):
+    """The affordance classifier's weight decay among ``pc.affordance_weight_decays``: the one
+    whose classifier carries best between the generator's two grammars, fitted on
+    ``pc.transfer_instructions`` instructions in the templates' words and measured on as many
+    in everyday words, and the other way round (a stand-in, within the training data, for
+    words no training instruction uses). Returns it and the mean transfer accuracy of each
+    candidate (``{}`` with a single candidate, which is taken as it is)."""
+    candidates = tuple(pc.affordance_weight_decays)
+    if len(candidates) == 1:
+        return candidates[0], {}
+    features, labels = [], []
+    for k, style in enumerate(("templates", "natural")):
+        items = instructions_of(
+            samples, pc.transfer_instructions, seed=cfg.seed + 1 + k, style=style
+        )
+        f, y = token_features_of(items)
+        features.append(f)
+        labels.append(y)
+    x, y = torch.cat(features), torch.cat(labels)
+    second = torch.arange(len(y)) >= len(labels[0])  # the everyday-words rows
+    transfer = {}
+    for decay in candidates:
+        accuracies = []
+        for held in (second, ~second):  # fit on one grammar, measure on the other
+            layer = torch.nn.Linear(x.shape[1], len(AFFORDANCES))
+            _, _, report = fit_classifier(layer, x, y, held, pc, weight_decay=decay)
+            accuracies.append(report["held_out_accuracy"])
+        transfer[str(decay)] = sum(accuracies) / len(accuracies)
+    best = max(candidates, key=lambda d: transfer[str(d)])
+    return best, transfer
 
 
 def _parse(argv: Sequence[str] | None):

@@ -125,6 +125,8 @@ def test_presence_config_rejects_bad_values():
         PresenceConfig(instructions=0)
     with pytest.raises(ValueError, match="weight_decay"):
         PresenceConfig(weight_decay=-1.0)
+    with pytest.raises(ValueError, match="affordance_weight_decays"):
+        PresenceConfig(affordance_weight_decays=())
 
 
 def test_the_fit_runs_on_training_data_and_ships_a_head(mini_data, tmp_path):
@@ -137,6 +139,8 @@ def test_the_fit_runs_on_training_data_and_ships_a_head(mini_data, tmp_path):
             f"data_dir={mini_data}",
             "presence.steps=100",
             "presence.instructions=200",
+            "presence.transfer_instructions=60",
+            "presence.affordance_weight_decays=[0.001,1.0]",
             "hold_out_ood=true",
         ],
     )
@@ -152,6 +156,10 @@ def test_the_fit_runs_on_training_data_and_ships_a_head(mini_data, tmp_path):
     assert not carried & set(OOD_PAIRS)  # the held-out pairs are not in the table
     assert report["category"]["fit_rows"] + report["category"]["held_out_rows"] == len(data.groups)
     assert report["affordance"]["fit_rows"] + report["affordance"]["held_out_rows"] == 200
+    # The weight decay is the candidate that carried best between the two grammars.
+    transfer = report["affordance"]["transfer_accuracy"]
+    assert set(transfer) == {"0.001", "1.0"}
+    assert report["affordance"]["weight_decay"] == max((0.001, 1.0), key=lambda d: transfer[str(d)])
     # The categories of these shapes are told apart far better than by chance.
     assert report["category"]["fit_accuracy"] > 0.9
     loaded = AffordancePredictor.from_checkpoint(path)

@@ -81,8 +81,8 @@ def test_shipped_model_finds_affordances_on_held_out_shapes(held_out_shapes):
 def test_shipped_model_says_which_affordances_a_shape_lacks(held_out_shapes, mini_data):
     """Its presence head: each held-out shape asked for what it carries and for what its
     category never carries; the carried requests score higher, most above one half, and
-    most absent ones below (measured: 14 of 17 carried above one half, mean 0.82; 12 of 16
-    absent below, mean 0.29)."""
+    most absent ones below (measured: 14 of 17 carried above one half, mean 0.84; 13 of 16
+    absent below, mean 0.23)."""
     from voxafford_core.data.instructions import make_instruction
     from voxafford_core.training.train import absent_affordances
 
