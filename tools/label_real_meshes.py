@@ -54,11 +54,16 @@ def predict(args: argparse.Namespace) -> int:
     meshes = load_labelled(args.out)
     records = evaluate_handles(predictor, meshes, load_handle_queries())
     by_name = {m.definition.name: m for m in meshes}
-    print("| mesh | category | handle IoU (mean of phrases) | all-positive IoU |")
-    print("| --- | --- | ---: | ---: |")
+    print(
+        "| mesh | category | handle IoU (mean of phrases) | all-positive IoU | presence head: "
+        "seen as, mean presence |"
+    )
+    print("| --- | --- | ---: | ---: | --- |")
     for r in records:
+        seen = f"{r['seen_as']}, {np.mean(r['presence']):.2f}" if "presence" in r else "no head"
         print(
-            f"| {r['name']} | {r['category']} | {r['mean_iou']:.3f} | {r['all_positive_iou']:.3f} |"
+            f"| {r['name']} | {r['category']} | {r['mean_iou']:.3f} | "
+            f"{r['all_positive_iou']:.3f} | {seen} |"
         )
         if args.renders:
             render_handle_predictions(

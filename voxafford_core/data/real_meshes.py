@@ -842,7 +842,9 @@ def evaluate_handles(
     ``predictor`` has ``set_scene(points (N, 3))`` and ``query(list[str]) -> (Q, N)`` scores.
     The ground truth is the mesh's first ``handle_affordances`` region; the prediction is
     ``score > 0.4``. One record per mesh: ``{"name", "category", "phrases", "iou" (per phrase),
-    "mean_iou", "all_positive_iou", "scores" (Q, N)}``.
+    "mean_iou", "all_positive_iou", "scores" (Q, N)}``; with a presence head
+    (``predictor.has_presence``) also ``"presence"`` (per phrase) and ``"seen_as"``, the
+    category the head takes the mesh for.
     """
     records = []
     for m in meshes:
@@ -852,7 +854,16 @@ def evaluate_handles(
         gt = m.scores[d.handle_affordances[0]] >= 0.5
         phrases = [p.replace("{object}", d.display_name) for p in queries[d.category]]
         predictor.set_scene(m.points)
-        scores = np.asarray(predictor.query(phrases), dtype=np.float32)
+        extra = {}
+        if getattr(predictor, "has_presence", False):
+            scores, presence = predictor.query(phrases, return_presence=True)
+            extra = {
+                "presence": [float(p) for p in presence],
+                "seen_as": predictor.scene_category()[0],
+            }
+        else:
+            scores = predictor.query(phrases)
+        scores = np.asarray(scores, dtype=np.float32)
         ious = [_iou(s > PRED_THRESHOLD, gt) for s in scores]
         records.append(
             {
@@ -863,6 +874,7 @@ def evaluate_handles(
                 "mean_iou": float(np.mean(ious)),
                 "all_positive_iou": float(gt.mean()),
                 "scores": scores,
+                **extra,
             }
         )
     return records

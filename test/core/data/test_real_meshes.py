@@ -287,6 +287,23 @@ def test_handle_evaluation_scores_a_perfect_and_an_all_positive_predictor() -> N
     for r in records:
         assert len(r["phrases"]) >= 3 and all("{object}" not in p for p in r["phrases"])
         assert 0.0 < r["all_positive_iou"] < 0.7
+        assert "presence" not in r  # the oracle has no presence head
+
+    class OracleWithPresence(Oracle):
+        has_presence = True
+
+        def query(self, texts, *, return_presence=False):
+            scores = super().query(texts)
+            return (scores, np.full(len(texts), 0.25)) if return_presence else scores
+
+        def scene_category(self):
+            return "mug", 0.9
+
+    records = evaluate_handles(OracleWithPresence(), meshes, queries)
+    assert all(r["mean_iou"] == 1.0 for r in records)  # the masks are not gated
+    assert all(
+        r["seen_as"] == "mug" and r["presence"] == [0.25] * len(r["phrases"]) for r in records
+    )
 
 
 # --- reproducibility -------------------------------------------------------------------------
