@@ -80,7 +80,14 @@ def fit_classifier(
 
 def fit(cfg: TrainConfig, checkpoint: str | Path, output: str | Path, *, progress=True) -> Path:
     """Fit the presence head on ``checkpoint``'s frozen model over ``cfg``'s stage-2 training
-    data; writes ``output/model`` and ``output/presence.json`` and returns the model path."""
+    data; writes ``output/model`` and ``output/presence.json`` and returns the model path. The
+    classifiers start from ``cfg.seed``; the caller's torch random state is left as it was."""
+    with torch.random.fork_rng():
+        torch.manual_seed(cfg.seed)
+        return _fit(cfg, checkpoint, output, progress=progress)
+
+
+def _fit(cfg: TrainConfig, checkpoint, output, *, progress: bool) -> Path:
     from voxafford_core.training.train import (
         _StageData,
         cached_token_states,
@@ -89,7 +96,6 @@ def fit(cfg: TrainConfig, checkpoint: str | Path, output: str | Path, *, progres
 
     pc = cfg.presence
     start = time.monotonic()
-    torch.manual_seed(cfg.seed)
     model = load_checkpoint(checkpoint).eval()
     model.presence = None  # a head the checkpoint may have is fitted again
     data = _StageData(cfg, 2, model.config.num_points)

@@ -146,7 +146,9 @@ def test_the_fit_runs_on_training_data_and_ships_a_head(mini_data, tmp_path):
     )
     source = tmp_path / "stage2"
     save_checkpoint(AffordancePredictor.from_preset("tiny", seed=0).model, source)
+    before_rng = torch.random.get_rng_state()
     path = presence.fit(cfg, source, tmp_path / "out", progress=False)
+    assert torch.equal(torch.random.get_rng_state(), before_rng)  # the caller's state kept
     report = json.loads((tmp_path / "out" / presence.REPORT_NAME).read_text())
     data = _StageData(cfg, 2, 256)
     samples = data.dataset.samples
