@@ -266,7 +266,7 @@ class Detection:
     perception ran; ``category`` is the object category the request named (``""``: none) and
     ``choice`` how the clusters matched it. ``timings``: stage -> milliseconds, stages adding
     up to ``total``. ``presence``: the model's probability that the object affords the request
-    at all (the scores already include it; ``None`` for a model without a presence head).
+    at all (the scores are the mask's alone; ``None`` for a model without a presence head).
     """
 
     success: bool

@@ -374,26 +374,27 @@ def evaluate(
     base_cls, base_inst = ClassMetrics(num_classes=len(OPENAD_CLASSES)), InstanceMetrics()
     present_cls = ClassMetrics(num_classes=len(OPENAD_CLASSES))
     masks_cls = ClassMetrics(num_classes=len(OPENAD_CLASSES))
+    has_presence = getattr(predictor, "has_presence", False)
     records = []
     for i, cloud in enumerate(tqdm(clouds, desc=f"eval {split}", disable=not progress)):
         index = cloud.position if cloud.position >= 0 else i
         texts, picked = _ask(cloud.category, split, queries, seed, index, name_object)
         flat = [t for group in texts for t in group]
         predictor.set_scene(cloud.points)
-        presence = None
-        if getattr(predictor, "has_presence", False):
+        if has_presence:
             raw, raw_presence = predictor.query(flat, return_presence=True)
-            presence = np.empty(len(AFFORDANCES))
         else:
             raw = predictor.query(flat)
         raw = np.asarray(raw, dtype=np.float64)
-        scores, k = np.empty((len(AFFORDANCES), raw.shape[1])), 0
+        scores, presence, k = np.empty((len(AFFORDANCES), raw.shape[1])), None, 0
+        if has_presence:
+            presence = np.empty(len(AFFORDANCES))
         for a, group in enumerate(texts):
             scores[a] = raw[k : k + len(group)].mean(axis=0)
-            if presence is not None:
+            if has_presence:
                 presence[a] = float(np.mean(raw_presence[k : k + len(group)]))
             k += len(group)
-        if presence is None:
+        if not has_presence:
             cls.update(class_labels(scores), cloud.labels)
         else:
             # Each point takes the affordance of the highest mask score times the probability
@@ -439,7 +440,7 @@ def evaluate(
         },
         "class_present_only": present_cls.compute(),
     }
-    if getattr(predictor, "has_presence", False):
+    if has_presence:
         metrics["class_masks_only"] = masks_cls.compute()
     if isinstance(queries, QuerySet):
         metrics["by_family"] = _by_family(records)

@@ -478,21 +478,20 @@ class FusedDecoder(nn.Module):
         # (position, head in group); the causal mask is additive and built once per pass.
         keys = torch.arange(p + length, device=embeds.device)
         hidden_key = keys[None, :] > keys[p:, None]  # (L, P + L): key j after query i
-        mask = torch.zeros(hidden_key.shape, dtype=self.dtype, device=embeds.device)
-        mask = mask.masked_fill_(hidden_key, float("-inf")).repeat_interleave(group, dim=0)
-        mask = mask.expand(q_len * nkv, -1, -1).contiguous()
+        causal = torch.zeros(hidden_key.shape, dtype=self.dtype, device=embeds.device)
+        causal = causal.masked_fill_(hidden_key, float("-inf"))
+        mask = causal.repeat_interleave(group, dim=0).expand(q_len * nkv, -1, -1).contiguous()
         x = embeds.reshape(rows, -1).to(self.dtype, copy=True)  # the residual stream, 2-D
         cache: list[tuple[torch.Tensor, torch.Tensor]] = []
 
+        n = length  # query positions per row of the batch
         last = len(self.layers) - 1
         for i, layer in enumerate(self.layers):
             qkv = layer.qkv(self._norm(x, layer.norm_in)).view(q_len, length, nh + 2 * nkv, hd)
             # Rotary embedding of the query and key heads at once.
             qk = qkv[:, :, : nh + nkv]
             qk = torch.addcmul(qk * cos, torch.cat([-qk[..., half:], qk[..., :half]], -1), sin)
-            if keep is not None and i == last:
-                return self._last_layer_at(layer, x, qk, qkv, past, keep, hidden_key), None
-            q = qk[:, :, :nh].reshape(q_len, length, nkv, group, hd).permute(0, 2, 1, 3, 4)
+            q = qk[:, :, :nh]
             k = qk[:, :, nh:].transpose(1, 2)
             v = qkv[:, :, nh + nkv :].transpose(1, 2)
             if past is not None:
@@ -503,52 +502,29 @@ class FusedDecoder(nn.Module):
                 k, v = k.contiguous(), v.contiguous()
             if return_cache:
                 cache.append((k, v))
+            if keep is not None and i == last:
+                # The last layer's queries, residual and MLP at the kept positions only.
+                at = keep.to(x.device)
+                n, width = at.shape[1], x.shape[-1]
+                q = torch.gather(q, 1, at[:, :, None, None].expand(-1, -1, nh, hd))
+                mask = causal[at].repeat_interleave(group, dim=1)[:, None]
+                mask = mask.expand(-1, nkv, -1, -1).reshape(q_len * nkv, n * group, -1)
+                x = torch.gather(
+                    x.view(q_len, length, width), 1, at[:, :, None].expand(-1, -1, width)
+                )
+                x = x.reshape(q_len * n, width)
+            q = q.reshape(q_len, n, nkv, group, hd).permute(0, 2, 1, 3, 4)
             scores = torch.baddbmm(
                 mask,
-                q.reshape(q_len * nkv, length * group, hd),
+                q.reshape(q_len * nkv, n * group, hd),
                 k.view(q_len * nkv, -1, hd).transpose(1, 2),
                 alpha=hd**-0.5,
             )
             a = torch.bmm(torch.softmax(scores, dim=-1), v.view(q_len * nkv, -1, hd))
-            a = a.view(q_len, nkv, length, group, hd).permute(0, 2, 1, 3, 4).reshape(rows, -1)
+            a = a.view(q_len, nkv, n, group, hd).permute(0, 2, 1, 3, 4).reshape(q_len * n, -1)
             x = torch.addmm(x, a, layer.o.weight.t())  # the residual added in the product
             h = self._norm(x, layer.norm_post)
             act = F.silu(layer.gate(h), inplace=True).mul_(layer.up(h))
             x = torch.addmm(x, act, layer.down.weight.t())
-        out = self._norm(x, self.norm_out).float().view(q_len, length, -1)
+        out = self._norm(x, self.norm_out).float().view(q_len, n, -1)
         return out, (cache if return_cache else None)
-
-    def _last_layer_at(self, layer, x, qk, qkv, past, keep, hidden_key) -> torch.Tensor:
-        """The last layer and the final norm at the positions ``keep (Q, K)`` only: ``(Q, K, H)``
-        float32. ``x`` is the residual stream ``(Q L, H)``, ``qk``/``qkv`` this layer's rotated
-        query-key heads and projections, ``hidden_key (L, P + L)`` the causal exclusions."""
-        q_len, length = qkv.shape[0], qkv.shape[1]
-        nh, nkv, hd = self.num_heads, self.num_kv_heads, self.head_dim
-        group, kk = nh // nkv, keep.shape[1]
-        k = qk[:, :, nh:].transpose(1, 2)
-        v = qkv[:, :, nh + nkv :].transpose(1, 2)
-        if past is not None:
-            pk, pv = past[-1]
-            k = torch.cat([pk.to(k.dtype).expand(q_len, -1, -1, -1), k], dim=2)
-            v = torch.cat([pv.to(v.dtype).expand(q_len, -1, -1, -1), v], dim=2)
-        at = keep.to(qk.device)
-        q = torch.gather(qk[:, :, :nh], 1, at[:, :, None, None].expand(-1, -1, nh, hd))
-        q = q.reshape(q_len, kk, nkv, group, hd).permute(0, 2, 1, 3, 4)
-        mask = torch.zeros((q_len, kk, hidden_key.shape[1]), dtype=self.dtype, device=qk.device)
-        mask.masked_fill_(hidden_key[at], float("-inf"))
-        mask = mask.repeat_interleave(group, dim=1)[:, None].expand(-1, nkv, -1, -1)
-        scores = torch.baddbmm(
-            mask.reshape(q_len * nkv, kk * group, -1),
-            q.reshape(q_len * nkv, kk * group, hd),
-            k.reshape(q_len * nkv, -1, hd).transpose(1, 2),
-            alpha=hd**-0.5,
-        )
-        a = torch.bmm(torch.softmax(scores, dim=-1), v.reshape(q_len * nkv, -1, hd))
-        a = a.view(q_len, nkv, kk, group, hd).permute(0, 2, 1, 3, 4).reshape(q_len * kk, -1)
-        width = x.shape[-1]
-        rows = torch.gather(x.view(q_len, length, width), 1, at[:, :, None].expand(-1, -1, width))
-        y = torch.addmm(rows.reshape(q_len * kk, width), a, layer.o.weight.t())
-        h = self._norm(y, layer.norm_post)
-        act = F.silu(layer.gate(h), inplace=True).mul_(layer.up(h))
-        y = torch.addmm(y, act, layer.down.weight.t())
-        return self._norm(y, self.norm_out).float().view(q_len, kk, -1)

@@ -38,6 +38,7 @@ from voxafford_core.data.affordances import AFFORDANCES
 from voxafford_core.modeling.presence import PresenceHead
 from voxafford_core.predictor import AffordancePredictor
 from voxafford_core.training.config import PresenceConfig, TrainConfig, load_config
+from voxafford_core.training.train import _StageData, cached_token_states, text_fit_instructions
 
 REPORT_NAME = "presence.json"
 
@@ -88,12 +89,6 @@ def fit(cfg: TrainConfig, checkpoint: str | Path, output: str | Path, *, progres
 
 
 def _fit(cfg: TrainConfig, checkpoint, output, *, progress: bool) -> Path:
-    from voxafford_core.training.train import (
-        _StageData,
-        cached_token_states,
-        text_fit_instructions,
-    )
-
     pc = cfg.presence
     start = time.monotonic()
     model = load_checkpoint(checkpoint).eval()
@@ -125,7 +120,7 @@ def _fit(cfg: TrainConfig, checkpoint, output, *, progress: bool) -> Path:
         shape_of.append(shape_ids.setdefault(samples[first].shape_id, len(shape_ids)))
     shape_features = torch.cat(shape_rows)
     held_shapes = torch.tensor(shape_of) % 5 == 0
-    head.shape_mean, head.shape_inv_std, category_report = _fitted(
+    head.shape_mean, head.shape_inv_std, category_report = fit_classifier(
         head.category, shape_features, torch.tensor(shape_labels), held_shapes, pc
     )
 
@@ -139,13 +134,11 @@ def _fit(cfg: TrainConfig, checkpoint, output, *, progress: bool) -> Path:
         labels = torch.tensor([AFFORDANCES.index(a) for _, _, a in items])
         return PresenceHead.token_features(tokens), labels
 
-    decay, transfer = choose_affordance_decay(
-        cfg, pc, samples, token_features_of, text_fit_instructions
-    )
+    decay, transfer = choose_affordance_decay(cfg, samples, token_features_of)
     items = text_fit_instructions(samples, pc.instructions, seed=cfg.seed, style=cfg.instructions)
     token_features, labels = token_features_of(items)
     held_texts = torch.arange(len(items)) % 5 == 0
-    head.token_mean, head.token_inv_std, affordance_report = _fitted(
+    head.token_mean, head.token_inv_std, affordance_report = fit_classifier(
         head.affordance, token_features, labels, held_texts, pc, weight_decay=decay
     )
     affordance_report.update(weight_decay=decay, transfer_accuracy=transfer)
@@ -166,28 +159,22 @@ def _fit(cfg: TrainConfig, checkpoint, output, *, progress: bool) -> Path:
     return path
 
 
-def _fitted(layer, features, labels, held, pc, *, weight_decay=None):
-    mean, inv_std, report = fit_classifier(
-        layer, features, labels, held, pc, weight_decay=weight_decay
-    )
-    return mean.detach(), inv_std.detach(), report
-
-
-def choose_affordance_decay(cfg, pc, samples, token_features_of, instructions_of):
-    """The affordance classifier's weight decay among ``pc.affordance_weight_decays``: the one
-    whose classifier carries best between the generator's two grammars, fitted on
+def choose_affordance_decay(cfg: TrainConfig, samples, token_features_of):
+    """The affordance classifier's weight decay among ``cfg.presence.affordance_weight_decays``
+    (``token_features_of(items) -> (features, labels)``): the one whose classifier carries
+    best between the generator's two grammars, fitted on
     ``pc.transfer_instructions`` instructions in the templates' words and measured on as many
     in everyday words, and the other way round (a stand-in, within the training data, for
     words no training instruction uses). Returns it and the mean transfer accuracy of each
     candidate (``{}`` with a single candidate, which is taken as it is)."""
+    pc = cfg.presence
     candidates = tuple(pc.affordance_weight_decays)
     if len(candidates) == 1:
         return candidates[0], {}
     features, labels = [], []
     for k, style in enumerate(("templates", "natural")):
-        items = instructions_of(
-            samples, pc.transfer_instructions, seed=cfg.seed + 1 + k, style=style
-        )
+        count, seed = pc.transfer_instructions, cfg.seed + 1 + k
+        items = text_fit_instructions(samples, count, seed=seed, style=style)
         f, y = token_features_of(items)
         features.append(f)
         labels.append(y)
