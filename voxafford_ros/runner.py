@@ -10,18 +10,25 @@ executor's shutdown (its threads joined) -> the node's ``close()`` -> ``destroy_
 from __future__ import annotations
 
 import faulthandler
+import signal
 from collections.abc import Callable
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 
 def run_node(factory: Callable[[], Node], name: str, *, threads: int = 1, args=None) -> None:
     # A crash in native code (DDS, BLAS, torch) prints every thread's Python stack to stderr,
     # so a segmentation fault leaves a trace in the node's log rather than a bare exit code.
     faulthandler.enable()
-    rclpy.init(args=args)
+    # rclpy's own signal handlers shut the context down the moment SIGINT or SIGTERM arrives,
+    # and destroying a node's publishers after that can crash in the DDS layer (a large message
+    # still going out). Here a signal ends the spin as KeyboardInterrupt instead, and the node is
+    # destroyed while its context is still valid, before rclpy shuts down.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    previous_sigterm = signal.signal(signal.SIGTERM, _interrupt)
     node = None
     executor = None
     try:
@@ -33,11 +40,9 @@ def run_node(factory: Callable[[], Node], name: str, *, threads: int = 1, args=N
         executor = MultiThreadedExecutor(num_threads=threads)
         executor.add_node(node)
         done = getattr(node, "done", None)
-        if done is None:
-            executor.spin()
-        else:
-            while rclpy.ok() and not done():
-                executor.spin_once(timeout_sec=0.1)
+        # Short waits, so that a signal (handled in Python between them) ends the spin promptly.
+        while rclpy.ok() and not (done is not None and done()):
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:
@@ -64,6 +69,12 @@ def run_node(factory: Callable[[], Node], name: str, *, threads: int = 1, args=N
                 close()
             node.destroy_node()
         rclpy.try_shutdown()
+        signal.signal(signal.SIGTERM, previous_sigterm)
+
+
+def _interrupt(signum, frame) -> None:
+    """SIGTERM ends the node as Ctrl-C does."""
+    raise KeyboardInterrupt
 
 
 def _stop_executor(executor, *, timeout_s: float) -> bool:

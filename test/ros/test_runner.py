@@ -30,7 +30,7 @@ class _RacingExecutor:
         self.shut_down = True
         return True
 
-    def spin(self):
+    def spin_once(self, timeout_sec=None):
         if self.shutdown_first:
             rclpy.shutdown()
         raise RuntimeError("failed to initialize wait set: the given context is not valid")
