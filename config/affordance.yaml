@@ -11,6 +11,7 @@ affordance_node:
     use_tf: true               # extrinsics from TF when tf2_ros is installed, else the file
     samplings: 1               # >1: average that many samplings of the object (steadier masks)
     min_presence: 0.0          # >0: refuse requests the model judges the object does not afford
+    category_hint: true        # a query that names no object is told what the object is
     perception:
       base_frame: panda_link0  # the frame of the fused cloud and of every result
       sync_slop_s: 0.05        # clouds within this many seconds are one capture

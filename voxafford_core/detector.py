@@ -222,6 +222,12 @@ class DetectorConfig:
         "object affords it at all; models with a presence head) is below this, with the reason "
         "and no mask; 0: report the probability in the message only",
     )
+    category_hint: bool = param(
+        True,
+        description="Tell the model the object's category when the query names no object "
+        "('grasp it by the handle'): the category object_name gives, else the one the model's "
+        "presence head sees (AffordancePredictor.category_hint)",
+    )
     blas_threads: int = param(
         1,
         description="Threads of NumPy's BLAS (OpenBLAS) in this process; 0: leave them as they "
@@ -282,6 +288,7 @@ class Detection:
     category: str = ""
     choice: ObjectChoice | None = None
     presence: float | None = None
+    told: str = ""
 
     @property
     def cameras(self) -> list[str]:
@@ -331,10 +338,18 @@ def load_predictor(config: DetectorConfig):
     dtype = getattr(torch, config.dtype)
     if config.preset:
         return AffordancePredictor.from_preset(
-            config.preset, device=config.device, dtype=dtype, samplings=config.samplings
+            config.preset,
+            device=config.device,
+            dtype=dtype,
+            samplings=config.samplings,
+            category_hint=config.category_hint,
         )
     return AffordancePredictor.from_checkpoint(
-        config.checkpoint or None, device=config.device, dtype=dtype, samplings=config.samplings
+        config.checkpoint or None,
+        device=config.device,
+        dtype=dtype,
+        samplings=config.samplings,
+        category_hint=config.category_hint,
     )
 
 
@@ -378,6 +393,7 @@ class AffordanceDetector:
             raise RuntimeError(f"cannot build {what}: {type(exc).__name__}: {exc}") from exc
         if same_model:
             self.predictor.samplings = config.samplings  # read at the next set_scene
+            self.predictor.category_hint = config.category_hint
         return detector
 
     def check_query(self, query: str) -> str | None:
@@ -487,10 +503,13 @@ class AffordanceDetector:
             self.predictor.set_scene(points)
             laps.lap("set_scene")
             presence = None
+            told = self.predictor.hint(query, category or None) or ""
             if getattr(self.predictor, "has_presence", False):
-                scores, presence = self.predictor.query(query, return_presence=True)
+                scores, presence = self.predictor.query(
+                    query, return_presence=True, category=category or None
+                )
             else:
-                scores = self.predictor.query(query)
+                scores = self.predictor.query(query, category=category or None)
             scores = np.asarray(scores, dtype=np.float32)
             laps.lap("query")
         except ValueError as exc:
@@ -513,6 +532,8 @@ class AffordanceDetector:
             f"threshold {threshold:.2f}; cluster {result.object_index} of "
             f"{len(result.clusters)}, {cameras} camera{'s' if cameras != 1 else ''} fused"
         )
+        if told:
+            message += f"; the query names no object: the model was told it is a {told}"
         if presence is not None:
             message += f"; presence {presence:.2f}"
             if presence < 0.5:
@@ -533,6 +554,7 @@ class AffordanceDetector:
             category=category,
             choice=choice,
             presence=presence,
+            told=told,
         )
 
 

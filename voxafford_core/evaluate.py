@@ -565,6 +565,12 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
         "must come from the geometry (unname_object)",
     )
     parser.add_argument(
+        "--no-category-hint",
+        action="store_true",
+        help="ask a query that names no object as it is, without telling the model the "
+        "category its presence head sees (AffordancePredictor's category_hint)",
+    )
+    parser.add_argument(
         "--samplings",
         type=int,
         default=1,
@@ -591,7 +597,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, dict[str, float]]:
     # The tokens of an instruction do not depend on the cloud (with the LLM reading the
     # instruction only): a phrasing asked of many clouds goes through the LLM once.
     predictor = AffordancePredictor.from_checkpoint(
-        args.checkpoint, samplings=args.samplings, token_cache_size=EVAL_TOKEN_CACHE
+        args.checkpoint,
+        samplings=args.samplings,
+        token_cache_size=EVAL_TOKEN_CACHE,
+        category_hint=not args.no_category_hint,
     )
     queries = load_queries(args.queries)
     categories = sorted({c for c, _ in OOD_PAIRS}) if args.split == "ood" else None
@@ -609,6 +618,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, dict[str, float]]:
         title += f", queries from {queries.name} ({len(queries.queries)} phrasings)"
     if args.unnamed:
         title += ", the object unnamed"
+    if args.no_category_hint:
+        title += ", no category hint"
     print(format_tables(metrics, title))
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)

@@ -20,6 +20,10 @@ A checkpoint with a presence head (:class:`voxafford_core.modeling.presence.Pres
 shipped model) also says whether the object affords a request at all:
 ``query(..., return_presence=True)`` returns that probability beside the scores (which it leaves
 as the mask decoder gives them), and :meth:`scene_category` the category the head sees.
+A request that names no object ("grasp it by the handle") is told that category
+(``category_hint``, on by default; :func:`~voxafford_core.data.instructions.with_category`):
+the LLM reads the instruction only, so without it such a request cannot tell a mug's handle
+from a pan's (docs/results.md, "The category hint").
 
 With ``samplings=K > 1`` the scene is encoded K times, farthest-point sampling starting at K
 points spread over the input, and ``query`` averages the K score maps, at K times the cost of
@@ -40,7 +44,7 @@ import torch
 
 from voxafford_core import DEFAULT_CHECKPOINT
 from voxafford_core.cpu import resolve_llm_precision
-from voxafford_core.data.instructions import as_instruction
+from voxafford_core.data.instructions import as_instruction, names_an_object, with_category
 from voxafford_core.modeling.language_model import FusedDecoder
 from voxafford_core.modeling.presence import PresenceHead
 from voxafford_core.modeling.voxafford import SceneEncoding, VoxAfford
@@ -49,7 +53,10 @@ from voxafford_core.point_ops import farthest_point_sample, nearest_neighbor_map
 
 class AffordancePredictor:
     """``AffordancePredictor(model, device='cpu', dtype=torch.float32, samplings=1,
-    llm_precision=None, token_cache_size=256)``.
+    llm_precision=None, token_cache_size=256, category_hint=True)``.
+
+    ``category_hint``: whether a request that names no object is told the object's category
+    (the one given to :meth:`query`, else the presence head's; :meth:`hint`).
 
     ``llm_precision``: one of :data:`voxafford_core.cpu.LLM_PRECISIONS`; ``None`` reads
     ``$VOXAFFORD_LLM_PRECISION`` (default ``'auto'``). The precision in use is
@@ -65,8 +72,10 @@ class AffordancePredictor:
         samplings: int = 1,
         llm_precision: str | None = None,
         token_cache_size: int = 256,
+        category_hint: bool = True,
     ) -> None:
         self.device = torch.device(device)
+        self.category_hint = bool(category_hint)
         self.dtype = dtype
         self.samplings = samplings
         self.model = model.to(device=self.device, dtype=dtype).eval()
@@ -101,6 +110,7 @@ class AffordancePredictor:
         samplings: int = 1,
         llm_precision: str | None = None,
         token_cache_size: int = 256,
+        category_hint: bool = True,
     ) -> AffordancePredictor:
         """Load a checkpoint directory; ``None``: ``voxafford_core/checkpoints/small``."""
         from voxafford_core.checkpoint import load_checkpoint
@@ -118,6 +128,7 @@ class AffordancePredictor:
             samplings=samplings,
             llm_precision=llm_precision,
             token_cache_size=token_cache_size,
+            category_hint=category_hint,
         )
 
     @classmethod
@@ -131,6 +142,7 @@ class AffordancePredictor:
         samplings: int = 1,
         llm_precision: str | None = None,
         token_cache_size: int = 256,
+        category_hint: bool = True,
         **overrides,
     ) -> AffordancePredictor:
         """An untrained model of a preset (random parts seeded with ``seed``)."""
@@ -144,6 +156,7 @@ class AffordancePredictor:
             samplings=samplings,
             llm_precision=llm_precision,
             token_cache_size=token_cache_size,
+            category_hint=category_hint,
         )
 
     @property
@@ -323,14 +336,42 @@ class AffordancePredictor:
         self._category_probs = None
 
     # ----------------------------------------------------------------------------- query
-    def query(self, text: str | Sequence[str], *, return_presence: bool = False):
+    def hint(self, text: str, category: str | None = None) -> str | None:
+        """The category a request that names no object is told (:meth:`query`): ``category``
+        if given, else the presence head's most probable one for the current scene; ``None``
+        where ``text`` names an object (:func:`names_an_object`), ``category_hint`` is off, or
+        there is no category to tell (no presence head and none given)."""
+        if not self.category_hint or names_an_object(text):
+            return None
+        if category is not None and str(category).strip():
+            return str(category).strip()
+        guess = self.scene_category() if self._scenes else None
+        return guess[0] if guess is not None else None
+
+    def _instructions(self, texts: Sequence[str], category: str | None) -> list[str]:
+        out = []
+        for t in texts:
+            told = self.hint(t, category)
+            out.append(as_instruction(with_category(t, told) if told else t))
+        return out
+
+    def query(
+        self,
+        text: str | Sequence[str],
+        *,
+        return_presence: bool = False,
+        category: str | None = None,
+    ):
         """Per-point scores in [0, 1]: ``(N,)`` for a text, ``(Q, N)`` for a list of Q; with
         ``return_presence`` also the presence head's probability that the object affords each
         request (a float for a text, ``(Q,)`` for a list; ``None`` without a presence head).
 
         Each text is put in the training instructions' form first (:func:`as_instruction`:
         capitalised, ending in a full stop), so ``"grasp the mug by its handle"`` and
-        ``"Grasp the mug by its handle."`` get the same mask."""
+        ``"Grasp the mug by its handle."`` get the same mask. A text that names no object is
+        told the object's category first (:meth:`hint`; ``category``: what the caller knows
+        it to be, e.g. from perception; default: the presence head's guess), so ``"grasp it
+        by the handle"`` reads ``"Grasp it by the handle (the object is a mug)."``."""
         if not self._scenes:
             raise ValueError("no scene set; call set_scene(points) before query()")
         single = isinstance(text, str)
@@ -340,7 +381,7 @@ class AffordancePredictor:
         for t in texts:
             if not isinstance(t, str) or not t.strip():
                 raise ValueError(f"query text must be a non-empty string, got {t!r}")
-        instructions = [as_instruction(t) for t in texts]
+        instructions = self._instructions(texts, category)
         total, tokens, presence = None, None, None
         with torch.inference_mode():
             if self._sync():
@@ -373,7 +414,7 @@ class AffordancePredictor:
         if not self._scenes:
             raise ValueError("no scene set; call set_scene(points) before presence_inputs()")
         texts = [text] if isinstance(text, str) else list(text)
-        instructions = [as_instruction(t) for t in texts]
+        instructions = self._instructions(texts, None)
         with torch.inference_mode():
             if self._sync():
                 for scene, _ in self._scenes:

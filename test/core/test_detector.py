@@ -26,8 +26,11 @@ class CountingPredictor:
         self.scenes += 1
         self.predictor.set_scene(points)
 
-    def query(self, text: str) -> np.ndarray:
-        return self.predictor.query(text)
+    def query(self, text: str, *, category: str | None = None) -> np.ndarray:
+        return self.predictor.query(text, category=category)
+
+    def hint(self, text: str, category: str | None = None) -> str | None:
+        return self.predictor.hint(text, category)
 
 
 @pytest.fixture(scope="module")
@@ -70,6 +73,11 @@ def test_the_named_object_is_chosen_and_encoded_once(
     assert d.success, d.message
     assert _near(d.points, xy), d.points.mean(axis=0)
     assert d.category == category
+    # A query that names no object is told the category object_name gives (this model has no
+    # presence head to guess one).
+    told = category if query.startswith("grasp it") else ""
+    assert d.told == told
+    assert (f"the model was told it is a {told}" in d.message) == bool(told), d.message
     assert detector.predictor.scenes - before == 1  # one scene encoding per request
     assert "3 cameras fused" in d.message
     assert sorted(d.cameras) == sorted(scene.clouds)
@@ -232,8 +240,8 @@ class PresencePredictor(CountingPredictor):
         super().__init__(predictor)
         self.presence = presence
 
-    def query(self, text: str, *, return_presence: bool = False):
-        scores = self.predictor.query(text)
+    def query(self, text: str, *, return_presence: bool = False, category: str | None = None):
+        scores = self.predictor.query(text, category=category)
         return (scores, self.presence) if return_presence else scores
 
 

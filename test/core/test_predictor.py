@@ -54,6 +54,27 @@ def test_queries_are_read_in_the_training_form(predictor):
     assert not np.allclose(torch.sigmoid(raw)[0, back_index].numpy(), plain)
 
 
+def test_a_query_naming_no_object_is_told_the_category(predictor):
+    predictor.set_scene(_cloud(300))
+    told = predictor.query("Grasp it by the handle (the object is a mug).")
+    np.testing.assert_array_equal(predictor.query("grasp it by the handle", category="mug"), told)
+    assert predictor.hint("grasp it by the handle", "mug") == "mug"
+    # A query that names its object is asked as it is; this preset has no presence head, so
+    # without a category given there is nothing to tell.
+    assert predictor.hint("grasp the pan by its handle", "mug") is None
+    assert predictor.hint("grasp it by the handle") is None
+    plain = predictor.query("grasp it by the handle")
+    assert not np.allclose(plain, told)
+    predictor.category_hint = False
+    try:
+        assert predictor.hint("grasp it by the handle", "mug") is None
+        np.testing.assert_array_equal(
+            predictor.query("grasp it", category="mug"), predictor.query("grasp it")
+        )
+    finally:
+        predictor.category_hint = True
+
+
 @pytest.mark.parametrize("n", [1, 5, 256, 1000])
 def test_any_number_of_points(predictor, n):
     predictor.set_scene(_cloud(n, seed=n))

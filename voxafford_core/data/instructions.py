@@ -20,7 +20,7 @@ import re
 import numpy as np
 
 from voxafford_core.data.affordances import AFFORDANCES, CATEGORY_AFFORDANCES, OPENAD_OPEN_NAMES
-from voxafford_core.data.grammar import make_natural_instruction
+from voxafford_core.data.grammar import OBJECT_NAMES, make_natural_instruction
 
 __all__ = [
     "ANSWER_TOKEN",
@@ -31,9 +31,11 @@ __all__ = [
     "as_instruction",
     "make_answer",
     "make_instruction",
+    "names_an_object",
     "object_phrase",
     "training_instruction",
     "unname_object",
+    "with_category",
 ]
 
 INSTRUCTION_STYLES = ("templates", "natural", "mixed")
@@ -121,6 +123,51 @@ def unname_object(text: str, category: str) -> str:
     the geometry, as a robot hears "grasp it by the handle". Unchanged if the name is absent."""
     pattern = r"\b" + re.escape(object_phrase(category)) + r"\b"
     return re.sub(pattern, "object", text, count=1, flags=re.IGNORECASE)
+
+
+# Every name an instruction may give a known category, longest first ("coffee mug" before "mug"),
+# but a name that is also an affordance's verb ("display"): "where would you display" names
+# nothing.
+_ALL_OBJECT_NAMES = sorted(
+    (
+        {n for names in OBJECT_NAMES.values() for n in names}
+        | set(OBJECT_NAMES)
+        | {object_phrase(c) for c in OBJECT_NAMES}
+    )
+    - set(_CLOSED_PHRASES.values()),
+    key=len,
+    reverse=True,
+)
+_OBJECT_NAME = re.compile(
+    r"\b(?:" + "|".join(re.escape(n) for n in _ALL_OBJECT_NAMES) + r")(?:s|es)?\b", re.IGNORECASE
+)
+# "on the table" places the object on a tabletop robot's work surface; it names no object.
+_LOCATION = re.compile(r"\b(?:on|from|off) the table\b", re.IGNORECASE)
+# How the category hint names a category whose noun is plural.
+_HINT_NOUNS = {"earphone": "a pair of headphones", "scissors": "a pair of scissors"}
+
+
+def names_an_object(text: str) -> bool:
+    """Whether ``text`` names an object of a known category (any of the grammar's names:
+    "mug", "coffee mug", "skillet", "headphones"), a tabletop's "on the table" left aside:
+    ``"grasp the mug"`` does, ``"grasp it by the handle"`` and ``"pick up the thing on the
+    table"`` do not."""
+    return bool(_OBJECT_NAME.search(_LOCATION.sub(" ", text)))
+
+
+def with_category(text: str, category: str) -> str:
+    """``text`` with the object's category stated after it, the form in which a request that
+    names no object is told what the object is (:meth:`AffordancePredictor.query`):
+    ``"grasp it by the handle"`` -> ``"grasp it by the handle (the object is a mug)."``."""
+    category = " ".join(str(category).split())
+    if not category:
+        raise ValueError("with_category needs a category name")
+    noun = _HINT_NOUNS.get(category)
+    if noun is None:
+        name = object_phrase(category).replace("_", " ")
+        noun = f"{'an' if name[0].lower() in 'aeiou' else 'a'} {name}"
+    body = " ".join(str(text).split()).rstrip(".?! ")
+    return f"{body} (the object is {noun})."
 
 
 def affordance_phrase(affordance: str, vocabulary: str = "closed") -> str:

@@ -23,8 +23,10 @@ from voxafford_core.data.instructions import (
     as_instruction,
     make_answer,
     make_instruction,
+    names_an_object,
     object_phrase,
     unname_object,
+    with_category,
 )
 from voxafford_core.data.shapes import CATEGORIES, make_shape
 
@@ -154,3 +156,35 @@ def test_an_unnamed_query_asks_about_the_object() -> None:
             text = unname_object(make_instruction(category, affordance, rng), category)
             assert not re.search(rf"\b{object_phrase(category)}\b", text.lower()), text
             assert "object" in text
+
+
+def test_a_query_that_names_no_object_is_told_the_category() -> None:
+    # Named: any of the grammar's names of any category, in any case, singular or plural.
+    for text in ("grasp the mug", "hand me the Skillet", "open the bottles", "wear the headphones"):
+        assert names_an_object(text), text
+    # Not named: pronouns, "the object", and the tabletop's "on the table".
+    for text in (
+        "grasp it by the handle",
+        "where do I hold this?",
+        "pick up the thing on the table",
+    ):
+        assert not names_an_object(text), text
+    assert names_an_object("wipe the table")
+    assert with_category("grasp it by the handle", "mug") == (
+        "grasp it by the handle (the object is a mug)."
+    )
+    assert with_category(" where do I hold this? ", "earphone") == (
+        "where do I hold this (the object is a pair of headphones)."
+    )
+    assert with_category("open it", "trashcan") == "open it (the object is a trash can)."
+    assert with_category("lift it", "anvil").endswith("(the object is an anvil).")
+    with pytest.raises(ValueError, match="category"):
+        with_category("lift it", "  ")
+    # Every templated instruction names its object; unnamed, none does.
+    rng = np.random.default_rng(5)
+    for category in CATEGORIES:
+        for affordance in CATEGORY_AFFORDANCES.get(category, {}):
+            for vocabulary in ("closed", "open"):
+                text = make_instruction(category, affordance, rng, vocabulary=vocabulary)
+                assert names_an_object(text), text
+                assert not names_an_object(unname_object(text, category)), text

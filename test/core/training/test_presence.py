@@ -53,7 +53,11 @@ def test_presence_is_the_category_and_affordance_probabilities_through_the_table
     pred.set_scene(pts)
     plain.set_scene(pts)
     scores, p = pred.query(TEXTS, return_presence=True)
-    np.testing.assert_allclose(scores, plain.query(TEXTS), rtol=1e-6)  # the masks unchanged
+    # The masks are unchanged but for "cut with it", which names no object and is told the
+    # category the head sees.
+    told = pred.hint("cut with it")
+    assert told in CATEGORIES and pred.hint("grasp the mug by its handle") is None
+    np.testing.assert_allclose(scores, plain.query(TEXTS, category=told), rtol=1e-6)
     # By hand: sum_c P(c | shape) sum_a P(a | request) carried[c, a].
     head = pred.model.presence
     shape, tokens = pred.presence_inputs(TEXTS)
@@ -175,7 +179,9 @@ def test_the_fit_runs_on_training_data_and_ships_a_head(mini_data, tmp_path):
     pts = samples[0].points
     loaded.set_scene(pts)
     before.set_scene(pts)
-    np.testing.assert_array_equal(loaded.query(TEXTS), before.query(TEXTS))
+    told = loaded.hint("cut with it")
+    assert told in head.categories
+    np.testing.assert_array_equal(loaded.query(TEXTS), before.query(TEXTS, category=told))
 
 
 def test_evaluate_labels_points_with_presence_and_scores_the_masks_alone_beside():

@@ -107,3 +107,34 @@ def test_shipped_model_says_which_affordances_a_shape_lacks(held_out_shapes, min
     assert np.mean(carried_p > 0.5) >= 0.75, carried_p
     assert np.mean(absent_p < 0.5) >= 0.65, absent_p
     assert carried_p.mean() > absent_p.mean() + 0.4
+
+
+def test_shipped_model_told_the_category_answers_queries_that_name_no_object(held_out_shapes):
+    """Templated queries about "the object" on held-out shapes, asked as they are and told the
+    category the presence head sees (``category_hint``): told, they get most of what naming the
+    object gives (measured on these 17 queries: 0.60 told, 0.51 as they are; 0.63 for the
+    named queries above). The head names the category of all four shapes."""
+    from voxafford_core.data.instructions import make_instruction, unname_object
+
+    pred = AffordancePredictor.from_checkpoint()
+    rng = np.random.default_rng(2)
+    told_iou, plain_iou, right = [], [], []
+    by_shape: dict[str, list] = {}
+    for s in held_out_shapes:
+        by_shape.setdefault(s.shape_id, []).append(s)
+    for samples in by_shape.values():
+        category = samples[0].category
+        texts = [
+            unname_object(make_instruction(category, s.affordance, rng), category) for s in samples
+        ]
+        pred.set_scene(samples[0].points)
+        for hint, out in ((True, told_iou), (False, plain_iou)):
+            pred.category_hint = hint
+            if hint:
+                right.append(pred.hint(texts[0]) == category)
+            scores = np.atleast_2d(pred.query(texts))
+            for s, sc in zip(samples, scores):
+                gt, mask = s.scores >= 0.5, sc > 0.4
+                out.append((gt & mask).sum() / max((gt | mask).sum(), 1))
+    assert np.mean(right) == 1.0, right
+    assert np.mean(told_iou) > np.mean(plain_iou) + 0.05, (np.mean(told_iou), np.mean(plain_iou))
