@@ -499,8 +499,11 @@ class AffordanceDetector:
             if choice.note:
                 result = dataclasses.replace(result, warnings=[*result.warnings, choice.note])
         points = result.object_points
+        # What the object can be: the named category, else those its size on the table fits
+        # (the model sees its shape at unit scale only); the presence head chooses among them.
+        kinds = [category] if category else self._size_categories(points, result)
         try:
-            self.predictor.set_scene(points)
+            self.predictor.set_scene(points, categories=kinds)
             laps.lap("set_scene")
             presence = None
             told = self.predictor.hint(query, category or None) or ""
@@ -555,6 +558,15 @@ class AffordanceDetector:
             choice=choice,
             presence=presence,
             told=told,
+        )
+
+    def _size_categories(self, points: np.ndarray, result: PerceptionResult) -> list[str]:
+        """The categories the object's size on the table is consistent with (none without a
+        table plane)."""
+        if result.plane is None or not len(points):
+            return []
+        return consistent_categories(
+            measure(points, result.plane, self.config.perception.voxel_size)
         )
 
 

@@ -182,8 +182,14 @@ class AffordancePredictor:
     def has_scene(self) -> bool:
         return bool(self._scenes)
 
-    def set_scene(self, points: np.ndarray) -> None:
-        """Encode the object ``points (N, 3)`` (any N >= 1, in any frame and unit)."""
+    def set_scene(self, points: np.ndarray, *, categories: Sequence[str] | None = None) -> None:
+        """Encode the object ``points (N, 3)`` (any N >= 1, in any frame and unit).
+
+        ``categories``: what else is known of the object, the categories it can be (say, those
+        its metric size fits; the model sees its shape at unit scale only): the presence head's
+        category probabilities are restricted to them and renormalised, for the presence, the
+        category hint and :meth:`scene_category`. Names the head does not know are ignored; if
+        it knows none of them, nothing is restricted."""
         pts = np.asarray(points)
         if pts.ndim != 2 or pts.shape[1] != 3:
             raise ValueError(f"points must be an (N, 3) array, got shape {pts.shape}")
@@ -211,8 +217,25 @@ class AffordancePredictor:
             if head is not None:
                 features = torch.cat([sc.features for sc, _ in scenes])
                 probs = head.category_probs(head.shape_features(features)).mean(dim=0)
+                known = [head.categories.index(c) for c in categories or () if c in head.categories]
+                if known:
+                    keep = torch.zeros_like(probs)
+                    keep[known] = 1.0
+                    probs = probs * keep
+                    probs = probs / probs.sum().clamp_min(1e-12)
         self._scenes = scenes
         self._category_probs = probs
+
+    def category_probabilities(self) -> dict[str, float] | None:
+        """The presence head's probability of each category for the current scene, most
+        probable first (``None`` without a presence head)."""
+        if not self._scenes:
+            raise ValueError("no scene set; call set_scene(points) first")
+        if self._category_probs is None:
+            return None
+        cats = self.model.presence.categories
+        order = torch.argsort(self._category_probs, descending=True).tolist()
+        return {cats[i]: float(self._category_probs[i]) for i in order}
 
     def scene_category(self) -> tuple[str, float] | None:
         """The presence head's most probable category of the current scene and its probability
@@ -338,13 +361,14 @@ class AffordancePredictor:
     # ----------------------------------------------------------------------------- query
     def hint(self, text: str, category: str | None = None) -> str | None:
         """The category a request that names no object is told (:meth:`query`): ``category``
-        if given, else the presence head's most probable one for the current scene; ``None``
-        where ``text`` names an object (:func:`names_an_object`), ``category_hint`` is off, or
-        there is no category to tell (no presence head and none given)."""
+        if given (``""``: tell none), else the presence head's most probable one for the
+        current scene; ``None`` where ``text`` names an object (:func:`names_an_object`),
+        ``category_hint`` is off, or there is no category to tell (no presence head and none
+        given)."""
         if not self.category_hint or names_an_object(text):
             return None
-        if category is not None and str(category).strip():
-            return str(category).strip()
+        if category is not None:
+            return str(category).strip() or None
         guess = self.scene_category() if self._scenes else None
         return guess[0] if guess is not None else None
 

@@ -22,9 +22,10 @@ class CountingPredictor:
         self.predictor = predictor
         self.scenes = 0
 
-    def set_scene(self, points: np.ndarray) -> None:
+    def set_scene(self, points: np.ndarray, *, categories=None) -> None:
         self.scenes += 1
-        self.predictor.set_scene(points)
+        self.categories = categories
+        self.predictor.set_scene(points, categories=categories)
 
     def query(self, text: str, *, category: str | None = None) -> np.ndarray:
         return self.predictor.query(text, category=category)
@@ -78,6 +79,9 @@ def test_the_named_object_is_chosen_and_encoded_once(
     told = category if query.startswith("grasp it") else ""
     assert d.told == told
     assert (f"the model was told it is a {told}" in d.message) == bool(told), d.message
+    # The model is told what the object can be: the named category, else those its size fits.
+    kinds = detector.predictor.categories
+    assert kinds == [category] if category else ("mug" in kinds and "pan" not in kinds), kinds
     assert detector.predictor.scenes - before == 1  # one scene encoding per request
     assert "3 cameras fused" in d.message
     assert sorted(d.cameras) == sorted(scene.clouds)

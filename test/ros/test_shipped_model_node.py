@@ -248,3 +248,12 @@ def test_a_looped_bag_is_served_from_its_new_pass(served) -> None:
         assert "stale" not in reply.message and "ahead of the clock" not in reply.message
     finally:
         served.stop(player)
+
+
+def test_a_query_that_names_no_object_is_told_it_is_a_mug(last_frames, truth) -> None:
+    # The presence head alone takes this fused mug for a trash can (0.67 against 0.33); its
+    # size on the table fits a mug only, and the model is told so.
+    reply = last_frames.detect("grasp it by the handle")
+    assert reply.success and "the model was told it is a mug" in reply.message, reply.message
+    got = _handle_figures(*_reply_points(reply), truth)
+    assert got["iou"] >= 0.25 and got["iou"] >= 3 * got["baseline"], got  # 0.323: 4.3x

@@ -45,6 +45,29 @@ def _cloud(n: int = 300, seed: int = 0) -> np.ndarray:
     return np.random.default_rng(seed).normal(size=(n, 3)).astype(np.float32) * 0.1
 
 
+def test_what_is_known_of_the_object_restricts_the_category_the_head_sees():
+    pred = _with_head()
+    pts = _cloud()
+    pred.set_scene(pts)
+    free = pred.category_probabilities()
+    assert list(free) == sorted(free, key=free.get, reverse=True)
+    assert sum(free.values()) == pytest.approx(1.0, abs=1e-5)
+    _, p_free = pred.query(TEXTS, return_presence=True)
+    # Said to be a knife (or a knife or a teapot, which the head does not know): the head's
+    # probabilities are the knife's alone, and the presence and the hint follow.
+    for known in (["knife"], ["knife", "teapot"]):
+        pred.set_scene(pts, categories=known)
+        assert pred.category_probabilities()["knife"] == pytest.approx(1.0)
+        assert pred.scene_category()[0] == "knife" and pred.hint("cut with it") == "knife"
+    _, p_knife = pred.query(TEXTS, return_presence=True)
+    assert not np.allclose(p_knife, p_free)
+    # Nothing the head knows: nothing restricted.
+    pred.set_scene(pts, categories=["teapot"])
+    assert pred.category_probabilities() == pytest.approx(free)
+    # "" tells no category.
+    assert pred.hint("cut with it", "") is None
+
+
 def test_presence_is_the_category_and_affordance_probabilities_through_the_table():
     pred = _with_head()
     assert pred.has_presence
