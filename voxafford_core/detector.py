@@ -225,8 +225,9 @@ class DetectorConfig:
     category_hint: bool = param(
         True,
         description="Tell the model the object's category when the query names no object "
-        "('grasp it by the handle'): the category object_name gives, else the one the model's "
-        "presence head sees (AffordancePredictor.category_hint)",
+        "('grasp it by the handle'): the category object_name gives, else the presence head's "
+        "most probable category among those the object's size on the table fits "
+        "(AffordancePredictor.category_hint)",
     )
     blas_threads: int = param(
         1,
