@@ -217,12 +217,15 @@ class AffordancePredictor:
             if head is not None:
                 features = torch.cat([sc.features for sc, _ in scenes])
                 probs = head.category_probs(head.shape_features(features)).mean(dim=0)
+                if isinstance(categories, str):
+                    categories = [categories]
                 known = [head.categories.index(c) for c in categories or () if c in head.categories]
                 if known:
                     keep = torch.zeros_like(probs)
                     keep[known] = 1.0
-                    probs = probs * keep
-                    probs = probs / probs.sum().clamp_min(1e-12)
+                    kept = probs * keep
+                    if float(kept.sum()) > 0.0:  # else the head gives them nothing: unrestricted
+                        probs = kept / kept.sum()
         self._scenes = scenes
         self._category_probs = probs
 

@@ -55,7 +55,7 @@ def test_what_is_known_of_the_object_restricts_the_category_the_head_sees():
     _, p_free = pred.query(TEXTS, return_presence=True)
     # Said to be a knife (or a knife or a teapot, which the head does not know): the head's
     # probabilities are the knife's alone, and the presence and the hint follow.
-    for known in (["knife"], ["knife", "teapot"]):
+    for known in (["knife"], ["knife", "teapot"], "knife"):
         pred.set_scene(pts, categories=known)
         assert pred.category_probabilities()["knife"] == pytest.approx(1.0)
         assert pred.scene_category()[0] == "knife" and pred.hint("cut with it") == "knife"
