@@ -503,17 +503,16 @@ class AffordanceDetector:
         # What the object can be: the named category, else those its size on the table fits
         # (the model sees its shape at unit scale only); the presence head chooses among them.
         kinds = [category] if category else self._size_categories(points, result)
+        named = category or None  # told to a query that names no object; None: the head's
         try:
             self.predictor.set_scene(points, categories=kinds)
             laps.lap("set_scene")
             presence = None
-            told = self.predictor.hint(query, category or None) or ""
+            told = self.predictor.hint(query, named) or ""
             if getattr(self.predictor, "has_presence", False):
-                scores, presence = self.predictor.query(
-                    query, return_presence=True, category=category or None
-                )
+                scores, presence = self.predictor.query(query, return_presence=True, category=named)
             else:
-                scores = self.predictor.query(query, category=category or None)
+                scores = self.predictor.query(query, category=named)
             scores = np.asarray(scores, dtype=np.float32)
             laps.lap("query")
         except ValueError as exc:

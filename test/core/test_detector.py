@@ -81,7 +81,10 @@ def test_the_named_object_is_chosen_and_encoded_once(
     assert (f"the model was told it is a {told}" in d.message) == bool(told), d.message
     # The model is told what the object can be: the named category, else those its size fits.
     kinds = detector.predictor.categories
-    assert kinds == [category] if category else ("mug" in kinds and "pan" not in kinds), kinds
+    if category:
+        assert kinds == [category]
+    else:
+        assert "mug" in kinds and "pan" not in kinds, kinds
     assert detector.predictor.scenes - before == 1  # one scene encoding per request
     assert "3 cameras fused" in d.message
     assert sorted(d.cameras) == sorted(scene.clouds)

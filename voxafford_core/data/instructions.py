@@ -125,15 +125,11 @@ def unname_object(text: str, category: str) -> str:
     return re.sub(pattern, "object", text, count=1, flags=re.IGNORECASE)
 
 
-# Every name an instruction may give a known category, longest first ("coffee mug" before "mug"),
-# but a name that is also an affordance's verb ("display"): "where would you display" names
-# nothing.
+# Every name an instruction may give a known category (the grammar's names include each
+# object_phrase), longest first ("coffee mug" before "mug"), but a name that is also an
+# affordance's verb ("display"): "where would you display" names nothing.
 _ALL_OBJECT_NAMES = sorted(
-    (
-        {n for names in OBJECT_NAMES.values() for n in names}
-        | set(OBJECT_NAMES)
-        | {object_phrase(c) for c in OBJECT_NAMES}
-    )
+    ({n for names in OBJECT_NAMES.values() for n in names} | set(OBJECT_NAMES))
     - set(_CLOSED_PHRASES.values()),
     key=len,
     reverse=True,
