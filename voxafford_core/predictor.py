@@ -48,6 +48,7 @@ from voxafford_core.data.instructions import as_instruction, names_an_object, wi
 from voxafford_core.modeling.language_model import FusedDecoder
 from voxafford_core.modeling.presence import PresenceHead
 from voxafford_core.modeling.voxafford import SceneEncoding, VoxAfford
+from voxafford_core.perception.categories import QUERY_WORDS, find_category
 from voxafford_core.point_ops import farthest_point_sample, nearest_neighbor_map
 
 
@@ -363,15 +364,21 @@ class AffordancePredictor:
 
     # ----------------------------------------------------------------------------- query
     def hint(self, text: str, category: str | None = None) -> str | None:
-        """The category a request that names no object is told (:meth:`query`): ``category``
-        if given (``""``: tell none), else the presence head's most probable one for the
-        current scene; ``None`` where ``text`` names an object (:func:`names_an_object`),
+        """The category a request that names no object of the training grammar is told
+        (:meth:`query`): ``category`` if given (``""``: tell none), else the category of an
+        other word for a tabletop object in ``text`` (``"where do i hold this spoon"``: a
+        ladle; :data:`~voxafford_core.perception.categories.QUERY_WORDS`, the words
+        ``affordance_node`` chooses the object by), else the presence head's most probable one
+        for the current scene; ``None`` where ``text`` names an object (:func:`names_an_object`),
         ``category_hint`` is off, or there is no category to tell (no presence head and none
         given)."""
         if not self.category_hint or names_an_object(text):
             return None
         if category is not None:
             return str(category).strip() or None
+        named = find_category(text, QUERY_WORDS)
+        if named is not None:
+            return named[1]
         guess = self.scene_category() if self._scenes else None
         return guess[0] if guess is not None else None
 

@@ -63,6 +63,15 @@ def test_a_query_naming_no_object_is_told_the_category(predictor):
     # without a category given there is nothing to tell.
     assert predictor.hint("grasp the pan by its handle", "mug") is None
     assert predictor.hint("grasp it by the handle") is None
+    # Another word for a known object tells its category (the word affordance_node chooses
+    # the object by); a category given still comes first.
+    assert predictor.hint("where do i hold this spoon") == "ladle"
+    assert predictor.hint("drink from the glass") == "cup"
+    assert predictor.hint("where do i hold this spoon", "knife") == "knife"
+    assert predictor.hint("pick up the thing on the table") is None
+    np.testing.assert_array_equal(
+        predictor.query("hold the spoon"), predictor.query("hold the spoon", category="ladle")
+    )
     plain = predictor.query("grasp it by the handle")
     assert not np.allclose(plain, told)
     predictor.category_hint = False

@@ -136,6 +136,13 @@ class StageConfig:
         description="stage 2: the share of instructions that ask about 'the object' instead of "
         "naming its category (unname_object), so that the category must come from the geometry",
     )
+    told_fraction: float = param(
+        0.0,
+        description="stage 2: the share of instructions that name no object (names_an_object: "
+        "'grasp it by the handle') read with their category stated, as the predictor's category "
+        "hint tells such requests ('... (the object is a mug).', with_category); also applied to "
+        "the text fit's instructions and the presence head's, which share that draw",
+    )
     negative_fraction: float = param(
         0.0,
         description="stage 2: the chance that each shape of a step is also asked, in the "
@@ -182,6 +189,7 @@ class StageConfig:
         check_choice(owner, "sampling", self.sampling, SAMPLINGS)
         check_range(owner, "prompt_mean_share", self.prompt_mean_share, 0.0, 0.99)
         check_range(owner, "unnamed_fraction", self.unnamed_fraction, 0.0, 1.0)
+        check_range(owner, "told_fraction", self.told_fraction, 0.0, 1.0)
         check_range(owner, "negative_fraction", self.negative_fraction, 0.0, 1.0)
         check_choice(owner, "negative_style", self.negative_style, ("same", "templates"))
         if self.injection_lr_scale < 0:
@@ -351,9 +359,10 @@ class TrainConfig:
         s1, s2 = self.stage1, self.stage2
         if s1.lambda_align > 0:
             raise ValueError("stage1.lambda_align must be 0: prompt alignment is a stage-2 loss")
-        if s1.fit_prompt_head or s1.fit_fusion or s1.unnamed_fraction:
+        if s1.fit_prompt_head or s1.fit_fusion or s1.unnamed_fraction or s1.told_fraction:
             raise ValueError(
-                "stage1.fit_prompt_head, fit_fusion and unnamed_fraction are stage-2 options "
+                "stage1.fit_prompt_head, fit_fusion, unnamed_fraction and told_fraction are "
+                "stage-2 options "
                 "(stage 1 asks for parts by name)"
             )
         if s2.fit_fusion:

@@ -135,7 +135,13 @@ def _fit(cfg: TrainConfig, checkpoint, output, *, progress: bool) -> Path:
         return PresenceHead.token_features(tokens), labels
 
     decay, transfer = choose_affordance_decay(cfg, samples, token_features_of)
-    items = text_fit_instructions(samples, pc.instructions, seed=cfg.seed, style=cfg.instructions)
+    items = text_fit_instructions(
+        samples,
+        pc.instructions,
+        seed=cfg.seed,
+        style=cfg.instructions,
+        told_fraction=cfg.stage2.told_fraction,
+    )
     token_features, labels = token_features_of(items)
     held_texts = torch.arange(len(items)) % 5 == 0
     head.token_mean, head.token_inv_std, affordance_report = fit_classifier(

@@ -33,7 +33,13 @@ from tqdm.auto import tqdm
 
 from voxafford_core.config import to_dict
 from voxafford_core.data.affordances import AFFORDANCES, CATEGORY_AFFORDANCES
-from voxafford_core.data.instructions import as_instruction, training_instruction, unname_object
+from voxafford_core.data.instructions import (
+    as_instruction,
+    names_an_object,
+    training_instruction,
+    unname_object,
+    with_category,
+)
 from voxafford_core.data.shapes import CATEGORIES
 from voxafford_core.modeling.llm_source import default_cache_dir
 from voxafford_core.point_ops import normalize_unit_sphere, voxelize
@@ -319,19 +325,29 @@ def _fit_prompt_head(cfg, model, accelerator, data, part_prompts, raw_targets, t
     model.train(was_training)
 
 
+def told(text: str, category: str) -> str:
+    """``text`` as the predictor's category hint reads a request that names no object: with
+    ``category`` stated after it, in the form every query takes (``"Grasp it by the handle
+    (the object is a mug)."``); a text that names an object is returned as it is."""
+    return text if names_an_object(text) else as_instruction(with_category(text, category))
+
+
 def text_fit_instructions(
-    samples: Sequence, count: int, *, seed: int, style: str
+    samples: Sequence, count: int, *, seed: int, style: str, told_fraction: float = 0.0
 ) -> list[tuple[str, str, str]]:
     """``count`` training instructions ``(text, category, affordance)`` for the text-only fit
     of the token projection: each asks for the (category, affordance) of a training item
     drawn uniformly (so pairs come as often as in stage 2's items, and held-out pairs never),
     in ``style`` (:func:`training_instruction`), put in the form every query takes
-    (:func:`as_instruction`)."""
+    (:func:`as_instruction`); with ``told_fraction``, that share of those that name no object
+    are :func:`told` their category (the draw is the same as without it otherwise)."""
     rng = np.random.default_rng([seed, 97])
     out = []
     for i in rng.integers(len(samples), size=count):
         s = samples[int(i)]
         text = as_instruction(training_instruction(s.category, s.affordance, rng, style))
+        if told_fraction > 0 and not names_an_object(text) and rng.random() < told_fraction:
+            text = told(text, s.category)
         out.append((text, s.category, s.affordance))
     return out
 
@@ -406,7 +422,11 @@ def _fit_token_projection_on_text(cfg, model, accelerator, data, part_prompts) -
     (:func:`fits.fit_token_projection`), one target per category and distinct part set."""
     sc = cfg.stage2
     items = text_fit_instructions(
-        data.dataset.samples, sc.text_fit_instructions, seed=cfg.seed, style=cfg.instructions
+        data.dataset.samples,
+        sc.text_fit_instructions,
+        seed=cfg.seed,
+        style=cfg.instructions,
+        told_fraction=sc.told_fraction,
     )
     keys = sorted({(c, a) for _, c, a in items})
     raw, valid = prompt_targets(part_prompts.raw_table(), keys)
@@ -542,6 +562,7 @@ class _StageData:
                 self.dataset.samples = self.dataset.samples[: cfg.max_samples]
             self.groups = affordance_groups(self.dataset)
         self.unnamed = stage == 2 and self.sc.unnamed_fraction > 0
+        self.told = stage == 2 and self.sc.told_fraction > 0
 
     def fetch(self, i: int) -> tuple[np.ndarray, str, np.ndarray]:
         """Item ``i``'s points ``(N, 3)``, instruction and per-point target ``(N,)``."""
@@ -568,6 +589,9 @@ class _StageData:
                 text = r[1]
                 if self.unnamed and float(torch.rand((), generator=gen)) < sc.unnamed_fraction:
                     text = unname_object(text, self.dataset.samples[int(members[int(k)])].category)
+                if self.told and not names_an_object(text):
+                    if float(torch.rand((), generator=gen)) < sc.told_fraction:
+                        text = told(text, self.dataset.samples[int(members[int(k)])].category)
                 instructions.append(text)
                 targets.append(np.asarray(r[2], dtype=np.float32))
                 scene_index.append(j)

@@ -132,6 +132,8 @@ def test_step_seeds_differ_per_step_stage_and_rank():
         (["stage1.lambda_align=1"], "prompt alignment is a stage-2 loss"),
         (["stage1.fit_prompt_head=true"], "are stage-2 options"),
         (["stage1.unnamed_fraction=0.5"], "are stage-2 options"),
+        (["stage1.told_fraction=0.5"], "are stage-2 options"),
+        (["stage2.told_fraction=1.5"], "told_fraction"),
         (["stage2.fit_prompt_head=false"], "fit_fusion needs fit_prompt_head"),
         (["stage2.prompt_mean_share=0"], "fit_fusion needs fit_prompt_head"),
         (["use_fusion=false"], "fit_fusion needs use_fusion"),

@@ -21,7 +21,13 @@ from safetensors.torch import load_file
 from voxafford_core.checkpoint import load_checkpoint
 from voxafford_core.data.affordances import CATEGORY_AFFORDANCES
 from voxafford_core.data.grammar import contains_open_name, normalize
-from voxafford_core.data.instructions import object_phrase, unname_object
+from voxafford_core.data.instructions import (
+    as_instruction,
+    names_an_object,
+    object_phrase,
+    unname_object,
+    with_category,
+)
 from voxafford_core.predictor import AffordancePredictor
 from voxafford_core.training import train as train_module
 from voxafford_core.training.config import load_config
@@ -355,21 +361,34 @@ def test_prompt_alignment_pulls_the_prompts_to_their_parts(
     fused_dir = tmp_path / "fused"
     shutil.copytree(run_dir / "stage1", fused_dir / "stage1")
     fused = _variant(
-        fitted, fused_dir, 2, prompt_mean_share=0.5, fit_fusion=True, unnamed_fraction=1.0
+        fitted,
+        fused_dir,
+        2,
+        prompt_mean_share=0.5,
+        fit_fusion=True,
+        unnamed_fraction=1.0,
+        told_fraction=1.0,
     )
-    # Every instruction of this run (the fits' and the step's) asks about "the object".
-    asked = []
+    # Every instruction of this run (the fits' and the step's) asks about "the object", and
+    # is then told its category, as the predictor tells such a request.
+    asked, told = [], []
 
     def unname(text, category):
         asked.append((unname_object(text, category), category))
         return asked[-1][0]
 
+    def tell(text, category):
+        told.append((text, category))
+        return train_module.as_instruction(with_category(text, category))
+
     monkeypatch.setattr(train_module, "unname_object", unname)
+    monkeypatch.setattr(train_module, "told", tell)
     final = run(fused, stages=[2], progress=False)
     assert len(asked) >= 4
     assert all(
         "object" in t and not re.search(rf"\b{object_phrase(c)}\b", t.lower()) for t, c in asked
     )
+    assert told == asked
     weights = _weights(final)
     assert all(float(weights[f"fusion.W.{j}.weight"].norm()) > 0 for j in range(3))
     assert all(
@@ -472,6 +491,26 @@ def test_text_fit_instructions_ask_only_for_the_items_pairs():
     assert all(t[0].isupper() and t[-1] in ".?!" for t, _, _ in items)
     again = train_module.text_fit_instructions(samples, 200, seed=0, style="mixed")
     assert again == items
+
+
+def test_told_text_fit_instructions_state_the_category_as_the_predictor_does():
+    samples = [SimpleNamespace(category="mug", affordance="grasp")]
+    plain = train_module.text_fit_instructions(samples, 400, seed=0, style="natural")
+    items = train_module.text_fit_instructions(
+        samples, 400, seed=0, style="natural", told_fraction=0.5
+    )
+    unnamed = [t for t, _, _ in plain if not names_an_object(t)]
+    told = [t for t, _, _ in items if t.endswith("(the object is a mug).")]
+    assert len(unnamed) > 40  # the everyday grammar leaves the object unnamed itself
+    assert 0.3 < len(told) / len(unnamed) < 0.7
+    # Told exactly as AffordancePredictor.query tells such a request.
+    assert all(t == as_instruction(with_category(t.split(" (the object")[0], "mug")) for t in told)
+    assert not any(names_an_object(t.split(" (the object")[0]) for t in told)
+    # Without told_fraction the draw is the one it always was.
+    assert (
+        train_module.text_fit_instructions(samples, 400, seed=0, style="natural", told_fraction=0.0)
+        == plain
+    )
 
 
 def test_text_fit_instructions_never_use_an_open_name_nor_a_held_out_phrasing():
