@@ -9,6 +9,8 @@ slows every variant alike, it times:
   fusion, the decoder and the mapping back, in the precision chosen at load
   (:mod:`voxafford_core.cpu`, or ``--llm-precision``);
 - ``query_plain``: the same through the Hugging Face modules as trained (LoRA unmerged, float32);
+- ``query_compiled`` (with ``--compiled``): ``query`` with the fused decoder's layers compiled
+  (``llm_compile=True``; the compilation itself, done before the timed rounds, is printed);
 - ``query_repeat``: an instruction asked before (its affordance tokens come from the cache);
 - ``floor``: a bare chain of the LLM's own linear layers (every layer's q, k, v, o, gate, up,
   down weights, LoRA left out) over as many tokens as the query has, float32, and bf16 where
@@ -144,6 +146,11 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--threads", type=int, default=2, help="torch threads (0: torch default)")
     ap.add_argument("--llm-precision", choices=LLM_PRECISIONS, default=None)
+    ap.add_argument(
+        "--compiled",
+        action="store_true",
+        help="also time the query with the LLM layers compiled (llm_compile; needs g++)",
+    )
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -159,6 +166,16 @@ def main() -> None:
         source = f"checkpoint {args.checkpoint or 'voxafford_core/checkpoints/small (shipped)'}"
     load_s = time.perf_counter() - t
     plain = AffordancePredictor(pred.model, llm_precision="plain", token_cache_size=0)
+    compiled = None
+    if args.compiled:
+        compiled = AffordancePredictor(
+            pred.model, llm_precision=args.llm_precision, llm_compile=True
+        )
+        compiled.set_scene(mug_points(1024))
+        t = time.perf_counter()
+        compiled.query(QUERY)
+        compile_s = time.perf_counter() - t
+        print(f"compiling the LLM layers (first query): {compile_s:.1f} s", flush=True)
     lm = pred.model.language_model
     info = cpu_info()
     instruction = "Grasp the mug by its handle."
@@ -171,12 +188,16 @@ def main() -> None:
         pred._token_cache.clear()
         pred.query(QUERY)
 
+    def cold_compiled() -> None:
+        compiled._token_cache.clear()
+        compiled.query(QUERY)
+
     timer = Timer()
     sizes: dict[int, dict[str, float | None]] = {}
     with torch.inference_mode():
         for n in args.points:
             pts = mug_points(n)
-            for p in (pred, plain):  # warm-up
+            for p in (pred, plain, *([compiled] if compiled else [])):  # warm-up
                 p.set_scene(pts)
                 p.query(QUERY)
             for f in floors.values():
@@ -187,6 +208,8 @@ def main() -> None:
                 for name, f in floors.items():
                     t_n(name, f)
                 t_n("query", cold_query)
+                if compiled is not None:
+                    t_n("query_compiled", cold_compiled)
                 t_n("query_plain", lambda: plain.query(QUERY))
                 t_n("query_repeat", lambda: pred.query(QUERY))
                 t_n("query_batch8", lambda: (pred._token_cache.clear(), pred.query([QUERY] * 8)))
@@ -199,6 +222,12 @@ def main() -> None:
             row["query_vs_floor"] = round(t_n.med("query") / t_n.med("floor_fp32"), 2)
             row["query_plain_vs_floor"] = round(t_n.med("query_plain") / t_n.med("floor_fp32"), 2)
             row["query_vs_plain"] = round(t_n.med("query") / t_n.med("query_plain"), 3)
+            if compiled is not None:
+                floor = t_n.med("floor_fp32")
+                row["query_compiled_vs_floor"] = round(t_n.med("query_compiled") / floor, 2)
+                row["query_compiled_vs_query"] = round(
+                    t_n.med("query_compiled") / t_n.med("query"), 3
+                )
             row["voxel_boxed_vs_dense"] = round(
                 t_n.med("voxel_encoder") / t_n.med("voxel_dense"), 2
             )
@@ -217,7 +246,8 @@ def main() -> None:
         f"(cores {os.cpu_count()}), load {load_s:.1f} s"
     )
     print(f"  {'points':>6} {'stage':<16} {'median ms':>10} {'min ms':>9} {'cpu ms':>9}")
-    stages = ("query", "query_plain", "query_repeat", "query_batch8", *floors, "set_scene")
+    stages = ("query", *(["query_compiled"] if compiled else []), "query_plain", "query_repeat")
+    stages += ("query_batch8", *floors, "set_scene")
     stages += ("resample", "nearest_map", "voxel_encoder", "voxel_dense", "fusion_prepare")
     stages += ("point_backbone",)
     for n in args.points:
@@ -233,6 +263,12 @@ def main() -> None:
             f"  {n:>6} ratios: query/floor {r['query_vs_floor']}, plain/floor "
             f"{r['query_plain_vs_floor']}, query/plain {r['query_vs_plain']}, voxel encoder "
             f"boxed/dense {r['voxel_boxed_vs_dense']}"
+            + (
+                f", compiled query/floor {r['query_compiled_vs_floor']}, compiled/uncompiled "
+                f"{r['query_compiled_vs_query']}"
+                if compiled
+                else ""
+            )
         )
     print(f"  peak RSS {rss:.0f} MB")
     report = sizes.get(args.report_points, sizes[args.points[0]])
@@ -246,6 +282,9 @@ def main() -> None:
                 "query_ms": report["query"],
                 "set_scene_ms": report["set_scene"],
                 "query_vs_floor": report["query_vs_floor"],
+                "query_compiled_ms": report.get("query_compiled"),
+                "query_compiled_vs_floor": report.get("query_compiled_vs_floor"),
+                "compile_s": round(compile_s, 1) if compiled else None,
                 "query_plain_ms": report["query_plain"],
                 "query_plain_vs_floor": report["query_plain_vs_floor"],
                 "query_repeat_ms": report["query_repeat"],

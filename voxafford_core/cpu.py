@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import platform
+import shutil
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -21,6 +22,10 @@ from pathlib import Path
 #: decoder in that dtype; ``auto``: :func:`choose_llm_precision`.
 LLM_PRECISIONS = ("auto", "plain", "float32", "bfloat16")
 PRECISION_ENV = "VOXAFFORD_LLM_PRECISION"
+#: ``1`` / ``0``: compile the fused decoder's layers (``torch.compile``) or not, where the
+#: predictor's ``llm_compile`` argument is not given.
+COMPILE_ENV = "VOXAFFORD_LLM_COMPILE"
+_TRUE, _FALSE = ("1", "true", "yes", "on"), ("", "0", "false", "no", "off")
 
 #: /proc/cpuinfo flags that matter for reduced-precision matrix products.
 RELEVANT_FLAGS = (
@@ -116,3 +121,26 @@ def resolve_llm_precision(requested: str | None = None, info: CpuInfo | None = N
     if value not in LLM_PRECISIONS:
         raise ValueError(f"{source} must be one of {', '.join(LLM_PRECISIONS)}; got {requested!r}")
     return choose_llm_precision(info) if value == "auto" else value
+
+
+def resolve_llm_compile(requested: bool | None = None) -> bool:
+    """Whether to compile the fused decoder's layers: ``requested``, else
+    ``$VOXAFFORD_LLM_COMPILE`` (``1`` / ``0``; unset: no).
+
+    Raises:
+        ValueError: the environment variable is neither a yes nor a no.
+    """
+    if requested is not None:
+        return bool(requested)
+    value = os.environ.get(COMPILE_ENV, "").strip().lower()
+    if value not in _TRUE + _FALSE:
+        raise ValueError(f"{COMPILE_ENV} must be 1 or 0, got {value!r}")
+    return value in _TRUE
+
+
+def compiler_missing() -> str:
+    """Why ``torch.compile`` cannot build CPU kernels here (``''``: it can): it needs a C++
+    compiler on the PATH (``make setup`` installs g++)."""
+    if shutil.which("g++") or shutil.which("c++") or shutil.which("clang++"):
+        return ""
+    return "no C++ compiler (g++, c++ or clang++) on the PATH"

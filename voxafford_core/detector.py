@@ -215,6 +215,13 @@ class DetectorConfig:
         description="Average the scores of this many farthest-point samplings of the object "
         "(steadier masks, this many times the model time; AffordancePredictor.samplings)",
     )
+    llm_compile: bool = param(
+        False,
+        description="Compile the LLM's layers (torch.compile, needs g++): a new query 5-15 % "
+        "faster, but the first one waits for the compilation (about 27 s with the kernels "
+        "cached in $VOXAFFORD_CACHE/inductor, 1-2 min without, on 2 cores); "
+        "AffordancePredictor.llm_compile",
+    )
     max_query_length: int = param(300, description="Longest accepted query, characters")
     min_presence: float = param(
         0.0,
@@ -319,7 +326,7 @@ class Detection:
 
 
 #: DetectorConfig fields whose change needs a new model; other changes keep the loaded one.
-MODEL_FIELDS = ("checkpoint", "preset", "device", "dtype")
+MODEL_FIELDS = ("checkpoint", "preset", "device", "dtype", "llm_compile")
 
 
 def limit_blas_threads(threads: int) -> None:
@@ -344,6 +351,7 @@ def load_predictor(config: DetectorConfig):
             dtype=dtype,
             samplings=config.samplings,
             category_hint=config.category_hint,
+            llm_compile=config.llm_compile,
         )
     return AffordancePredictor.from_checkpoint(
         config.checkpoint or None,
@@ -351,6 +359,7 @@ def load_predictor(config: DetectorConfig):
         dtype=dtype,
         samplings=config.samplings,
         category_hint=config.category_hint,
+        llm_compile=config.llm_compile,
     )
 
 

@@ -35,6 +35,8 @@ changes with the sampling could move a pan's grasp mask from its handle to its r
 
 from __future__ import annotations
 
+import os
+import warnings
 from collections import OrderedDict
 from collections.abc import Sequence
 from pathlib import Path
@@ -43,9 +45,10 @@ import numpy as np
 import torch
 
 from voxafford_core import DEFAULT_CHECKPOINT
-from voxafford_core.cpu import resolve_llm_precision
+from voxafford_core.cpu import compiler_missing, resolve_llm_compile, resolve_llm_precision
 from voxafford_core.data.instructions import as_instruction, names_an_object, with_category
 from voxafford_core.modeling.language_model import FusedDecoder
+from voxafford_core.modeling.llm_source import default_cache_dir
 from voxafford_core.modeling.presence import PresenceHead
 from voxafford_core.modeling.voxafford import SceneEncoding, VoxAfford
 from voxafford_core.perception.categories import QUERY_WORDS, find_category
@@ -62,6 +65,14 @@ class AffordancePredictor:
     ``llm_precision``: one of :data:`voxafford_core.cpu.LLM_PRECISIONS`; ``None`` reads
     ``$VOXAFFORD_LLM_PRECISION`` (default ``'auto'``). The precision in use is
     :attr:`llm_precision` (``'plain'`` where the fused decoder does not support the LLM).
+
+    ``llm_compile``: compile the fused decoder's layers with ``torch.compile`` (one graph for
+    all of them; the same scores to float rounding); ``None`` reads ``$VOXAFFORD_LLM_COMPILE``
+    (default no). A query then runs 5-15 % faster (`make bench-model`), but the first one
+    in a process waits for the compilation: 1-2 min on a 2-core CPU, about 27 s when the
+    kernels are in ``$VOXAFFORD_CACHE/inductor`` from an earlier run. It needs a C++ compiler
+    (``make setup`` installs g++); without one, or where compiling fails, the layers run
+    uncompiled with a warning. :attr:`llm_compile` says what was asked and could be tried.
     """
 
     def __init__(
@@ -74,6 +85,7 @@ class AffordancePredictor:
         llm_precision: str | None = None,
         token_cache_size: int = 256,
         category_hint: bool = True,
+        llm_compile: bool | None = None,
     ) -> None:
         self.device = torch.device(device)
         self.category_hint = bool(category_hint)
@@ -84,6 +96,16 @@ class AffordancePredictor:
         if precision != "plain" and FusedDecoder.unsupported_reason(self.model.language_model):
             precision = "plain"
         self.llm_precision = precision
+        self.llm_compile = resolve_llm_compile(llm_compile) and precision != "plain"
+        if self.llm_compile and compiler_missing():
+            warnings.warn(
+                f"llm_compile: {compiler_missing()}; the LLM layers run uncompiled",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+            self.llm_compile = False
+        if self.llm_compile:
+            _keep_compiled_kernels()
         if isinstance(token_cache_size, bool) or not isinstance(token_cache_size, int):
             raise ValueError(f"token_cache_size must be an integer >= 0, got {token_cache_size!r}")
         if token_cache_size < 0:
@@ -112,6 +134,7 @@ class AffordancePredictor:
         llm_precision: str | None = None,
         token_cache_size: int = 256,
         category_hint: bool = True,
+        llm_compile: bool | None = None,
     ) -> AffordancePredictor:
         """Load a checkpoint directory; ``None``: ``voxafford_core/checkpoints/small``."""
         from voxafford_core.checkpoint import load_checkpoint
@@ -130,6 +153,7 @@ class AffordancePredictor:
             llm_precision=llm_precision,
             token_cache_size=token_cache_size,
             category_hint=category_hint,
+            llm_compile=llm_compile,
         )
 
     @classmethod
@@ -144,6 +168,7 @@ class AffordancePredictor:
         llm_precision: str | None = None,
         token_cache_size: int = 256,
         category_hint: bool = True,
+        llm_compile: bool | None = None,
         **overrides,
     ) -> AffordancePredictor:
         """An untrained model of a preset (random parts seeded with ``seed``)."""
@@ -158,6 +183,7 @@ class AffordancePredictor:
             llm_precision=llm_precision,
             token_cache_size=token_cache_size,
             category_hint=category_hint,
+            llm_compile=llm_compile,
         )
 
     @property
@@ -263,9 +289,9 @@ class AffordancePredictor:
         self._token_cache.clear()
         self._fused = None
         if self.llm_precision != "plain":
-            self._fused = FusedDecoder(self.model.language_model, self.llm_precision).to(
-                self.device
-            )
+            self._fused = FusedDecoder(
+                self.model.language_model, self.llm_precision, compile=self.llm_compile
+            ).to(self.device)
         return True
 
     def _llm_fingerprint(self) -> tuple:
@@ -462,6 +488,16 @@ class AffordancePredictor:
             PresenceHead.token_features(tokens).clone() if tokens is not None else torch.empty(0)
         )
         return shape, token_features
+
+
+def _keep_compiled_kernels() -> None:
+    """Point torch's compiled-kernel cache at ``$VOXAFFORD_CACHE/inductor`` (with the
+    project's other caches, kept across reboots) unless the user chose a directory."""
+    from torch._inductor.runtime.cache_dir_utils import default_cache_dir as inductor_default
+
+    chosen = os.environ.get("TORCHINDUCTOR_CACHE_DIR")
+    if chosen is None or os.path.abspath(chosen) == os.path.abspath(inductor_default()):
+        os.environ["TORCHINDUCTOR_CACHE_DIR"] = str(default_cache_dir() / "inductor")
 
 
 def _version(t: torch.Tensor) -> int:

@@ -304,6 +304,30 @@ def test_llm_precision_comes_from_the_argument_or_the_environment(monkeypatch):
         AffordancePredictor(model, token_cache_size=-1)
 
 
+def test_llm_compile_comes_from_the_argument_or_the_environment(monkeypatch):
+    from voxafford_core import cpu
+
+    monkeypatch.delenv("VOXAFFORD_LLM_COMPILE", raising=False)
+    assert cpu.resolve_llm_compile() is False
+    assert cpu.resolve_llm_compile(True) is True
+    monkeypatch.setenv("VOXAFFORD_LLM_COMPILE", "1")
+    assert cpu.resolve_llm_compile() is True
+    assert cpu.resolve_llm_compile(False) is False
+    monkeypatch.setenv("VOXAFFORD_LLM_COMPILE", "maybe")
+    with pytest.raises(ValueError, match="VOXAFFORD_LLM_COMPILE must be 1 or 0"):
+        cpu.resolve_llm_compile()
+    # Without a C++ compiler the predictor says so and runs uncompiled.
+    monkeypatch.setenv("VOXAFFORD_LLM_COMPILE", "0")
+    model = AffordancePredictor.from_preset("tiny", llm_precision="float32").model
+    monkeypatch.setenv("PATH", "")
+    assert cpu.compiler_missing().startswith("no C++ compiler")
+    with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler"):
+        pred = AffordancePredictor(model, llm_precision="float32", llm_compile=True)
+    assert pred.llm_compile is False
+    # The plain Hugging Face path has nothing to compile.
+    assert AffordancePredictor(model, llm_precision="plain", llm_compile=True).llm_compile is False
+
+
 CPUINFO = """processor\t: 0
 vendor_id\t: GenuineIntel
 model name\t: Intel(R) Xeon(R) Platinum 8480+

@@ -14,6 +14,7 @@ checkpoint holds only ``K x hidden`` values for them.
 from __future__ import annotations
 
 import inspect
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -350,6 +351,63 @@ def _linear(weight: torch.Tensor) -> nn.Linear:
     return out
 
 
+def _rms_norm(x: torch.Tensor, weight: torch.Tensor, eps: float) -> torch.Tensor:
+    if x.dtype == torch.float32:
+        return F.rms_norm(x, weight.shape, weight, eps)
+    h = x.float()
+    h = h * torch.rsqrt(h.pow(2).mean(-1, keepdim=True) + eps)
+    return (weight * h).to(x.dtype)
+
+
+def _decoder_layer(attention, mlp, inputs, sizes):
+    """One Llama layer of :class:`FusedDecoder` on the 2-D residual stream ``x``: attention
+    ``(x, norm_in, qkv, o, norm_post)`` weights, ``mlp`` the ``(gate, up, down)`` weights,
+    ``inputs`` the rotary ``cos``/``sin``, the additive ``mask`` and its one-head ``causal`` form,
+    the past keys/values (``None``: no prefix) and ``at``, the positions the last layer keeps
+    (``None``: every position); ``sizes`` ``(q_len, length, heads, kv_heads, head_dim, eps)``.
+    Returns the new stream and this layer's keys and values (past included). A free function,
+    so that one compiled graph serves every layer (:class:`FusedDecoder` ``compile``)."""
+    x, norm_in, qkv_w, o_w, norm_post = attention
+    gate_w, up_w, down_w = mlp
+    cos, sin, mask, causal, pk, pv, at = inputs
+    q_len, length, nh, nkv, hd, eps = sizes
+    group, half = nh // nkv, hd // 2
+    n = length
+    qkv = F.linear(_rms_norm(x, norm_in, eps), qkv_w).view(q_len, length, nh + 2 * nkv, hd)
+    # Rotary embedding of the query and key heads at once.
+    qk = qkv[:, :, : nh + nkv]
+    qk = torch.addcmul(qk * cos, torch.cat([-qk[..., half:], qk[..., :half]], -1), sin)
+    q = qk[:, :, :nh]
+    k = qk[:, :, nh:].transpose(1, 2)
+    v = qkv[:, :, nh + nkv :].transpose(1, 2)
+    if pk is not None:
+        k = torch.cat([pk.to(k.dtype).expand(q_len, -1, -1, -1), k], dim=2)
+        v = torch.cat([pv.to(v.dtype).expand(q_len, -1, -1, -1), v], dim=2)
+    else:
+        k, v = k.contiguous(), v.contiguous()
+    if at is not None:
+        # The last layer's queries, residual and MLP at the kept positions only.
+        n, width = at.shape[1], x.shape[-1]
+        q = torch.gather(q, 1, at[:, :, None, None].expand(-1, -1, nh, hd))
+        mask = causal[at].repeat_interleave(group, dim=1)[:, None]
+        mask = mask.expand(-1, nkv, -1, -1).reshape(q_len * nkv, n * group, -1)
+        x = torch.gather(x.view(q_len, length, width), 1, at[:, :, None].expand(-1, -1, width))
+        x = x.reshape(q_len * n, width)
+    q = q.reshape(q_len, n, nkv, group, hd).permute(0, 2, 1, 3, 4)
+    scores = torch.baddbmm(
+        mask,
+        q.reshape(q_len * nkv, n * group, hd),
+        k.view(q_len * nkv, -1, hd).transpose(1, 2),
+        alpha=hd**-0.5,
+    )
+    a = torch.bmm(torch.softmax(scores, dim=-1), v.view(q_len * nkv, -1, hd))
+    a = a.view(q_len, nkv, n, group, hd).permute(0, 2, 1, 3, 4).reshape(q_len * n, -1)
+    x = torch.addmm(x, a, o_w.t())  # the residual added in the product
+    h = _rms_norm(x, norm_post, eps)
+    act = F.silu(F.linear(h, gate_w), inplace=True).mul_(F.linear(h, up_w))
+    return torch.addmm(x, act, down_w.t()), k, v
+
+
 class _FusedLayer(nn.Module):
     def __init__(self, layer: nn.Module) -> None:
         super().__init__()
@@ -378,6 +436,13 @@ class FusedDecoder(nn.Module):
     computes, to rounding (float32) or to bf16's error; a copy, so later changes to the language
     model's weights do not reach it. :meth:`unsupported_reason` says whether it can stand in.
 
+    ``compile``: the passes after the chat prefix run all layers as one ``torch.compile``d graph
+    (inductor's C++ kernels fuse each layer's norms, rotary embedding, softmax and activations,
+    some 25 small operations a layer, around the matrix products). The same states to float
+    rounding; where compiling fails (no C++ compiler) a warning says so and the layers run
+    uncompiled. Compiling each layer as a graph of its own, one graph for all 30, ran slower
+    than not compiling (114 against 109 ms a query on the shipped model, 2 cores).
+
     Dynamic int8 quantisation of these layers (``torch.ao.quantization.quantize_dynamic``,
     per-channel weight scales, one activation scale per tensor) was measured and left out: its
     products ran 3.4x faster, but int8 in any one kind of projection moved the shipped model's
@@ -387,7 +452,9 @@ class FusedDecoder(nn.Module):
     (``aten._weight_int8pack_mm``) ran no faster than float32 on an AVX2 CPU.
     """
 
-    def __init__(self, lm: AffordanceLanguageModel, precision: str = "float32") -> None:
+    def __init__(
+        self, lm: AffordanceLanguageModel, precision: str = "float32", *, compile: bool = False
+    ) -> None:
         super().__init__()
         problem = self.unsupported_reason(lm)
         if problem:
@@ -415,6 +482,52 @@ class FusedDecoder(nn.Module):
             for layer in self.layers:
                 for lin in (layer.qkv, layer.o, layer.gate, layer.up, layer.down):
                     lin.to(torch.bfloat16)
+        # The passes after the chat prefix (every query) as one compiled graph of all layers;
+        # shapes are dynamic, so a query of another length runs the same code (one query and a
+        # batch of several are two graphs: torch specialises sizes of 1). The prefix itself runs
+        # once per model, uncompiled, so that it costs no compilation of its own.
+        self._compiled = torch.compile(self._layers, dynamic=True) if compile else None
+
+    @property
+    def compiled(self) -> bool:
+        """Whether queries run as compiled code (``compile=True`` and compiling worked)."""
+        return self._compiled is not None
+
+    def _run_layers(self, *args):
+        if self._compiled is not None and args[1] is not None:
+            try:
+                return self._compiled(*args)
+            except Exception as exc:  # no C++ compiler, or a build the compiler cannot serve
+                warnings.warn(
+                    f"compiling the LLM layers failed, running them uncompiled: {exc}",
+                    RuntimeWarning,
+                    stacklevel=3,
+                )
+                self._compiled = None
+        return self._layers(*args)
+
+    def _layers(self, x, past, keep, rope_mask, sizes, return_cache):
+        """Every layer on the residual stream ``x``; returns it, the per-layer keys/values
+        (with ``return_cache``) and the positions per row left."""
+        cos, sin, mask, causal = rope_mask
+        length = sizes[1]
+        cache: list[tuple[torch.Tensor, torch.Tensor]] = []
+        n = length  # query positions per row of the batch
+        last = len(self.layers) - 1
+        for i, layer in enumerate(self.layers):
+            pk, pv = past[i] if past is not None else (None, None)
+            at = keep if i == last else None
+            x, k, v = _decoder_layer(
+                (x, layer.norm_in, layer.qkv.weight, layer.o.weight, layer.norm_post),
+                (layer.gate.weight, layer.up.weight, layer.down.weight),
+                (cos, sin, mask, causal, pk, pv, at),
+                sizes,
+            )
+            if return_cache:
+                cache.append((k, v))
+            if at is not None:
+                n = at.shape[1]
+        return x, cache, n
 
     @staticmethod
     def unsupported_reason(lm: AffordanceLanguageModel) -> str:
@@ -439,11 +552,7 @@ class FusedDecoder(nn.Module):
         return ""
 
     def _norm(self, x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
-        if x.dtype == torch.float32:
-            return F.rms_norm(x, weight.shape, weight, self.eps)
-        h = x.float()
-        h = h * torch.rsqrt(h.pow(2).mean(-1, keepdim=True) + self.eps)
-        return (weight * h).to(x.dtype)
+        return _rms_norm(x, weight, self.eps)
 
     def forward(
         self,
@@ -468,7 +577,7 @@ class FusedDecoder(nn.Module):
         q_len, length = embeds.shape[0], embeds.shape[1]
         p = 0 if past is None else past[0][0].shape[-2]
         nh, nkv, hd = self.num_heads, self.num_kv_heads, self.head_dim
-        group, half, rows = nh // nkv, hd // 2, q_len * length
+        group, rows = nh // nkv, q_len * length
         pos = torch.arange(p, p + length, device=embeds.device, dtype=torch.float32)
         freqs = pos[:, None] * self.inv_freq[None, :]
         emb = torch.cat([freqs, freqs], dim=-1)[:, None, :]  # (L, 1, hd): every head alike
@@ -482,49 +591,13 @@ class FusedDecoder(nn.Module):
         causal = causal.masked_fill_(hidden_key, float("-inf"))
         mask = causal.repeat_interleave(group, dim=0).expand(q_len * nkv, -1, -1).contiguous()
         x = embeds.reshape(rows, -1).to(self.dtype, copy=True)  # the residual stream, 2-D
-        cache: list[tuple[torch.Tensor, torch.Tensor]] = []
-
-        n = length  # query positions per row of the batch
-        last = len(self.layers) - 1
-        for i, layer in enumerate(self.layers):
-            qkv = layer.qkv(self._norm(x, layer.norm_in)).view(q_len, length, nh + 2 * nkv, hd)
-            # Rotary embedding of the query and key heads at once.
-            qk = qkv[:, :, : nh + nkv]
-            qk = torch.addcmul(qk * cos, torch.cat([-qk[..., half:], qk[..., :half]], -1), sin)
-            q = qk[:, :, :nh]
-            k = qk[:, :, nh:].transpose(1, 2)
-            v = qkv[:, :, nh + nkv :].transpose(1, 2)
-            if past is not None:
-                pk, pv = past[i]
-                k = torch.cat([pk.to(k.dtype).expand(q_len, -1, -1, -1), k], dim=2)
-                v = torch.cat([pv.to(v.dtype).expand(q_len, -1, -1, -1), v], dim=2)
-            else:
-                k, v = k.contiguous(), v.contiguous()
-            if return_cache:
-                cache.append((k, v))
-            if keep is not None and i == last:
-                # The last layer's queries, residual and MLP at the kept positions only.
-                at = keep.to(x.device)
-                n, width = at.shape[1], x.shape[-1]
-                q = torch.gather(q, 1, at[:, :, None, None].expand(-1, -1, nh, hd))
-                mask = causal[at].repeat_interleave(group, dim=1)[:, None]
-                mask = mask.expand(-1, nkv, -1, -1).reshape(q_len * nkv, n * group, -1)
-                x = torch.gather(
-                    x.view(q_len, length, width), 1, at[:, :, None].expand(-1, -1, width)
-                )
-                x = x.reshape(q_len * n, width)
-            q = q.reshape(q_len, n, nkv, group, hd).permute(0, 2, 1, 3, 4)
-            scores = torch.baddbmm(
-                mask,
-                q.reshape(q_len * nkv, n * group, hd),
-                k.view(q_len * nkv, -1, hd).transpose(1, 2),
-                alpha=hd**-0.5,
-            )
-            a = torch.bmm(torch.softmax(scores, dim=-1), v.view(q_len * nkv, -1, hd))
-            a = a.view(q_len, nkv, n, group, hd).permute(0, 2, 1, 3, 4).reshape(q_len * n, -1)
-            x = torch.addmm(x, a, layer.o.weight.t())  # the residual added in the product
-            h = self._norm(x, layer.norm_post)
-            act = F.silu(layer.gate(h), inplace=True).mul_(layer.up(h))
-            x = torch.addmm(x, act, layer.down.weight.t())
+        x, cache, n = self._run_layers(
+            x,
+            past,
+            keep.to(x.device) if keep is not None else None,
+            (cos, sin, mask, causal),
+            (q_len, length, nh, nkv, hd, self.eps),
+            return_cache,
+        )
         out = self._norm(x, self.norm_out).float().view(q_len, n, -1)
         return out, (cache if return_cache else None)

@@ -126,3 +126,43 @@ def test_the_last_layer_at_the_kept_positions_gives_those_positions_states(model
         assert float((a - b).abs().max()) <= tol * scale
     with pytest.raises(ValueError, match="cache"):
         fused(embeds, kv, keep=suffix.aff_positions, return_cache=True)
+
+
+def test_compiled_layers_give_the_uncompiled_states(model, tmp_path, monkeypatch):
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "inductor"))
+    lm = model.language_model
+    plain, compiled = FusedDecoder(lm, "float32"), FusedDecoder(lm, "float32", compile=True)
+    assert compiled.compiled and not plain.compiled
+    with torch.no_grad():
+        scene = model.encode_scene(cloud(1))
+        _, kv = plain(scene.prefix.float(), None, return_cache=True)
+        for texts in (TEXTS[:1], TEXTS):  # one query and a batch (two compiled graphs)
+            suffix = lm.suffix_batch(texts, truncate_after_aff=True)
+            embeds = lm.embed(suffix.ids).float()
+            ref, _ = plain(embeds, kv)
+            got, _ = compiled(embeds, kv)
+            torch.testing.assert_close(got, ref, atol=1e-4, rtol=1e-4)
+    assert compiled.compiled  # it ran as compiled code, no fallback
+    assert any((tmp_path / "inductor").iterdir())  # and kept its kernels where it was told
+
+
+def test_a_failed_compilation_warns_and_runs_uncompiled(model, monkeypatch):
+    def broken(fn, **kwargs):
+        def run(*args, **kw):
+            raise RuntimeError("no C++ compiler here")
+
+        return run
+
+    monkeypatch.setattr(torch, "compile", broken)
+    lm = model.language_model
+    fused = FusedDecoder(lm, "float32", compile=True)
+    with torch.no_grad():
+        scene = model.encode_scene(cloud(1))
+        _, kv = fused(scene.prefix.float(), None, return_cache=True)  # the prefix: uncompiled
+        assert fused.compiled
+        embeds = lm.embed(lm.suffix_batch(TEXTS, truncate_after_aff=True).ids).float()
+        with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler here"):
+            got, _ = fused(embeds, kv)
+        ref, _ = FusedDecoder(lm, "float32")(embeds, kv)
+    assert not fused.compiled
+    torch.testing.assert_close(got, ref, atol=0, rtol=0)
