@@ -138,3 +138,26 @@ def test_shipped_model_told_the_category_answers_queries_that_name_no_object(hel
                 out.append((gt & mask).sum() / max((gt | mask).sum(), 1))
     assert np.mean(right) == 1.0, right
     assert np.mean(told_iou) > np.mean(plain_iou) + 0.05, (np.mean(told_iou), np.mean(plain_iou))
+
+
+def test_shipped_model_told_a_spoon_is_a_ladle_finds_its_handle():
+    """A real tablespoon mesh nobody modelled (held-out, evaluation only), asked in everyday
+    words: "spoon" is no name of the training grammar, but the word affordance_node chooses a
+    ladle by, and told so the handle is found (measured: 0.57 mean IoU over the five phrases;
+    told the knife the head sees, 0.00; marking every point 0.38)."""
+    from voxafford_core.data.real_meshes import load_handle_queries, load_labelled
+
+    (mesh,) = [m for m in load_labelled() if m.definition.name == "ladle_tablespoon"]
+    gt = mesh.scores[mesh.definition.handle_affordances[0]] >= 0.5
+    phrases = [p.replace("{object}", "spoon") for p in load_handle_queries()["ladle"]]
+    pred = AffordancePredictor.from_checkpoint()
+    pred.set_scene(mesh.points)
+    assert pred.hint(phrases[0]) == "ladle"
+
+    def iou(scores):
+        masks = np.atleast_2d(scores) > 0.4
+        return float(np.mean([(gt & m).sum() / max((gt | m).sum(), 1) for m in masks]))
+
+    told, as_knife = iou(pred.query(phrases)), iou(pred.query(phrases, category="knife"))
+    assert told > 0.5 and told > gt.mean() + 0.1, (told, gt.mean())
+    assert as_knife < 0.1, as_knife
