@@ -365,8 +365,7 @@ def _decoder_layer(attention, mlp, inputs, sizes):
     ``inputs`` the rotary ``cos``/``sin``, the additive ``mask`` and its one-head ``causal`` form,
     the past keys/values (``None``: no prefix) and ``at``, the positions the last layer keeps
     (``None``: every position); ``sizes`` ``(q_len, length, heads, kv_heads, head_dim, eps)``.
-    Returns the new stream and this layer's keys and values (past included). A free function,
-    so that one compiled graph serves every layer (:class:`FusedDecoder` ``compile``)."""
+    Returns the new stream and this layer's keys and values (past included)."""
     x, norm_in, qkv_w, o_w, norm_post = attention
     gate_w, up_w, down_w = mlp
     cos, sin, mask, causal, pk, pv, at = inputs
@@ -440,8 +439,8 @@ class FusedDecoder(nn.Module):
     (inductor's C++ kernels fuse each layer's norms, rotary embedding, softmax and activations,
     some 25 small operations a layer, around the matrix products). The same states to float
     rounding; where compiling fails (no C++ compiler) a warning says so and the layers run
-    uncompiled. Compiling each layer as a graph of its own, one graph for all 30, ran slower
-    than not compiling (114 against 109 ms a query on the shipped model, 2 cores).
+    uncompiled. One layer compiled as a graph and run for each of the 30 layers in turn ran
+    slower than not compiling at all (114 against 109 ms a query on the shipped model, 2 cores).
 
     Dynamic int8 quantisation of these layers (``torch.ao.quantization.quantize_dynamic``,
     per-channel weight scales, one activation scale per tensor) was measured and left out: its
