@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 import torch
 from modeling_helpers import cloud, perturb_zero_inits, tiny
@@ -128,21 +133,43 @@ def test_the_last_layer_at_the_kept_positions_gives_those_positions_states(model
         fused(embeds, kv, keep=suffix.aff_positions, return_cache=True)
 
 
-def test_compiled_layers_give_the_uncompiled_states(model, tmp_path, monkeypatch):
-    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "inductor"))
-    lm = model.language_model
-    plain, compiled = FusedDecoder(lm, "float32"), FusedDecoder(lm, "float32", compile=True)
-    assert compiled.compiled and not plain.compiled
-    with torch.no_grad():
-        scene = model.encode_scene(cloud(1))
-        _, kv = plain(scene.prefix.float(), None, return_cache=True)
-        for texts in (TEXTS[:1], TEXTS):  # one query and a batch (two compiled graphs)
-            suffix = lm.suffix_batch(texts, truncate_after_aff=True)
-            embeds = lm.embed(suffix.ids).float()
-            ref, _ = plain(embeds, kv)
-            got, _ = compiled(embeds, kv)
-            torch.testing.assert_close(got, ref, atol=1e-4, rtol=1e-4)
-    assert compiled.compiled  # it ran as compiled code, no fallback
+COMPILED_CHECK = """
+import sys, torch
+from modeling_helpers import cloud, perturb_zero_inits, tiny
+from voxafford_core.modeling.language_model import FusedDecoder
+m = tiny(ablation={"llm_input": "point"}).eval()
+perturb_zero_inits(m)
+lm = m.language_model
+plain, compiled = FusedDecoder(lm, "float32"), FusedDecoder(lm, "float32", compile=True)
+worst = 0.0
+with torch.no_grad():
+    scene = m.encode_scene(cloud(1))
+    _, kv = plain(scene.prefix.float(), None, return_cache=True)
+    for texts in (sys.argv[1:2], sys.argv[1:]):  # one query and a batch (two compiled graphs)
+        embeds = lm.embed(lm.suffix_batch(texts, truncate_after_aff=True).ids).float()
+        ref, _ = plain(embeds, kv)
+        got, _ = compiled(embeds, kv)
+        worst = max(worst, float((got - ref).abs().max() / ref.abs().max()))
+print("compiled", compiled.compiled, "worst", worst)
+"""
+
+
+def test_compiled_layers_give_the_uncompiled_states(tmp_path):
+    # In a process of its own: the compiler's worker threads and caches stay out of the
+    # test session.
+    env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": str(tmp_path / "inductor")}
+    env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).parent), env.get("PYTHONPATH", "")])
+    out = subprocess.run(
+        [sys.executable, "-c", COMPILED_CHECK, *TEXTS],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=540,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    words = out.stdout.split()
+    assert words[:2] == ["compiled", "True"], out.stdout  # it ran compiled, no fallback
+    assert float(words[3]) < 1e-4, out.stdout
     assert any((tmp_path / "inductor").iterdir())  # and kept its kernels where it was told
 
 
