@@ -46,7 +46,7 @@ import torch
 
 from voxafford_core import DEFAULT_CHECKPOINT
 from voxafford_core.cpu import compiler_missing, resolve_llm_compile, resolve_llm_precision
-from voxafford_core.data.instructions import as_instruction, names_an_object, with_category
+from voxafford_core.data.instructions import names_an_object, told_instruction
 from voxafford_core.modeling.language_model import FusedDecoder
 from voxafford_core.modeling.llm_source import default_cache_dir
 from voxafford_core.modeling.presence import PresenceHead
@@ -409,11 +409,7 @@ class AffordancePredictor:
         return guess[0] if guess is not None else None
 
     def _instructions(self, texts: Sequence[str], category: str | None) -> list[str]:
-        out = []
-        for t in texts:
-            told = self.hint(t, category)
-            out.append(as_instruction(with_category(t, told) if told else t))
-        return out
+        return [told_instruction(t, self.hint(t, category)) for t in texts]
 
     def query(
         self,

@@ -166,6 +166,14 @@ def with_category(text: str, category: str) -> str:
     return f"{body} (the object is {noun})."
 
 
+def told_instruction(text: str, category: str | None) -> str:
+    """The instruction the model reads for a request ``text``: told ``category``
+    (:func:`with_category`) when one is given, and in the form every query takes
+    (:func:`as_instruction`). The predictor and the training instructions both read a request
+    through it, so that what the model is trained on and what it is asked agree."""
+    return as_instruction(with_category(text, category) if category else text)
+
+
 def affordance_phrase(affordance: str, vocabulary: str = "closed") -> str:
     """The verb phrase for ``affordance`` in the ``"closed"`` or ``"open"`` vocabulary."""
     table = {"closed": _CLOSED_PHRASES, "open": _OPEN_PHRASES}.get(vocabulary)

@@ -36,9 +36,9 @@ from voxafford_core.data.affordances import AFFORDANCES, CATEGORY_AFFORDANCES
 from voxafford_core.data.instructions import (
     as_instruction,
     names_an_object,
+    told_instruction,
     training_instruction,
     unname_object,
-    with_category,
 )
 from voxafford_core.data.shapes import CATEGORIES
 from voxafford_core.modeling.llm_source import default_cache_dir
@@ -329,7 +329,7 @@ def told(text: str, category: str) -> str:
     """``text`` as the predictor's category hint reads a request that names no object: with
     ``category`` stated after it, in the form every query takes (``"Grasp it by the handle
     (the object is a mug)."``); a text that names an object is returned as it is."""
-    return text if names_an_object(text) else as_instruction(with_category(text, category))
+    return text if names_an_object(text) else told_instruction(text, category)
 
 
 def text_fit_instructions(

@@ -25,6 +25,7 @@ from voxafford_core.data.instructions import (
     make_instruction,
     names_an_object,
     object_phrase,
+    told_instruction,
     unname_object,
     with_category,
 )
@@ -180,6 +181,12 @@ def test_a_query_that_names_no_object_is_told_the_category() -> None:
     assert with_category("lift it", "anvil").endswith("(the object is an anvil).")
     with pytest.raises(ValueError, match="category"):
         with_category("lift it", "  ")
+    # What the model reads: told, or not, and in the training instructions' form either way.
+    assert told_instruction("grasp it by the handle", "mug") == (
+        "Grasp it by the handle (the object is a mug)."
+    )
+    assert told_instruction("where do I hold this? ", None) == "Where do I hold this?"
+    assert told_instruction("lift it", "") == "Lift it."
     # Every templated instruction names its object; unnamed, none does.
     rng = np.random.default_rng(5)
     for category in CATEGORIES:
