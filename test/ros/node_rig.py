@@ -47,20 +47,45 @@ def wait_until(predicate: Callable[[], bool], timeout_s: float = 30.0) -> bool:
     return predicate()
 
 
+def stop_process_group(proc: subprocess.Popen, timeout_s: float = 30.0) -> tuple[str, bool]:
+    """SIGINT ``proc``'s process group (started with ``start_new_session=True``, output piped
+    as text) and collect its output; a group still running after ``timeout_s`` is killed, so
+    that no node outlives its test on the test session's ROS domain.
+
+    Returns:
+        ``(output, stopped)``: ``stopped`` is False when the group had to be killed.
+    """
+
+    def signal_group(sig: signal.Signals) -> None:
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:  # already gone
+            pass
+
+    signal_group(signal.SIGINT)
+    try:
+        out, _ = proc.communicate(timeout=timeout_s)
+        return out or "", True
+    except subprocess.TimeoutExpired:
+        signal_group(signal.SIGKILL)
+        out, _ = proc.communicate(timeout=30)
+        return out or "", False
+
+
 @contextmanager
 def stops_cleanly(proc: subprocess.Popen, executor: Executor, node: Node) -> Iterator[None]:
-    """Run the block, then SIGINT ``proc``'s process group (started with
-    ``start_new_session=True``, output piped as text), collect its output, shut ``executor``
-    down and destroy ``node``. When the block succeeded, assert that the process exited with
-    code 0 and printed no traceback (the assertion shows the last 3000 characters of output).
+    """Run the block, then stop ``proc``'s process group (:func:`stop_process_group`), shut
+    ``executor`` down and destroy ``node``. When the block succeeded, assert that the process
+    stopped on SIGINT within 30 s, exited with code 0 and printed no traceback (the assertion
+    shows the last 3000 characters of output).
     """
     try:
         yield
     finally:
-        os.killpg(proc.pid, signal.SIGINT)
-        out, _ = proc.communicate(timeout=30)
+        out, stopped = stop_process_group(proc, 30.0)
         executor.shutdown()
         node.destroy_node()
+    assert stopped, f"the process did not stop within 30 s of SIGINT (killed):\n{out[-3000:]}"
     assert proc.returncode == 0, out[-3000:]
     assert "Traceback" not in out, out[-3000:]
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 from importlib import metadata
 from pathlib import Path
@@ -57,6 +56,7 @@ def test_interfaces_are_importable() -> None:
 
 def test_executable_starts_and_joins_the_graph(ros_context, spin_until, tmp_path) -> None:
     import rclpy
+    from node_rig import stop_process_group
 
     exe = ros2_run_path(PACKAGE, "cloud_inspector")
     proc = subprocess.Popen(
@@ -92,8 +92,8 @@ def test_executable_starts_and_joins_the_graph(ros_context, spin_until, tmp_path
         assert summary["finite_fraction"] == pytest.approx(0.9)
         assert summary["max"][0] == 9.0
     finally:
-        os.killpg(proc.pid, signal.SIGINT)
-        out, _ = proc.communicate(timeout=20)
+        out, stopped = stop_process_group(proc, 30.0)
         executor.shutdown()
         node.destroy_node()
+    assert stopped, f"cloud_inspector did not stop within 30 s of SIGINT (killed):\n{out}"
     assert proc.returncode == 0, out
