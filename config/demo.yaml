@@ -5,6 +5,7 @@ sim_node:
   ros__parameters:
     real_time_factor: 0.0      # simulate as fast as the CPU allows
     camera_rate_hz: 2.0        # camera clouds per simulated second
+    publish_colour: true       # rgb in the clouds: the front end finds flat objects by colour
 affordance_node:
   ros__parameters:
     perception:

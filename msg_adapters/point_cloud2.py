@@ -248,6 +248,46 @@ def read_rgb(msg: PointCloud2, name: str = "rgb") -> np.ndarray:
     return unpack_rgb(read_field(msg, name))
 
 
+def colour_field(msg: PointCloud2) -> str | None:
+    """The name of ``msg``'s packed colour field (``rgb``, else ``rgba``), None if it has none."""
+    names = field_names(msg)
+    return next((n for n in ("rgb", "rgba") if n in names), None)
+
+
+def read_packed_rgb(msg: PointCloud2, name: str = "rgb") -> np.ndarray:
+    """The packed colour field of ``msg`` (4 bytes per point, ``0x00RRGGBB`` as PCL packs it)
+    as ``(N,)`` uint32 bits, unpacked by nobody: a read-only view of the message buffer for
+    the usual little-endian layout (no copy of a 368,640-point cloud), a copy otherwise.
+
+    Raises:
+        ValueError: no such field, or it is not 4 bytes of one element.
+    """
+    field = _require_fields(msg, (name,))[name]
+    kind = DATATYPES.get(field.datatype)
+    if kind is None or kind[1] != "4" or field.count != 1:
+        raise ValueError(
+            f"field {name!r} must hold one 4-byte packed colour per point, got datatype "
+            f"{field.datatype} with count {field.count}"
+        )
+    cloud_dtype(msg)  # validates every field
+    _check_sizes(msg)
+    n = msg.width * msg.height
+    if n == 0:
+        return np.zeros(0, dtype=np.uint32)
+    dense_rows = msg.height <= 1 or msg.row_step == msg.width * msg.point_step
+    if np.little_endian and not msg.is_bigendian and dense_rows and field.offset % 4 == 0:
+        out = np.ndarray(
+            shape=(n,),
+            dtype=np.uint32,
+            buffer=_buffer(msg),
+            offset=field.offset,
+            strides=(msg.point_step,),
+        )
+        out.flags.writeable = False
+        return out
+    return np.ascontiguousarray(read_field(msg, name)).view(np.uint32).reshape(-1)
+
+
 def create_cloud(
     points: np.ndarray,
     *,

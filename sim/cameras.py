@@ -1,9 +1,11 @@
-"""Three simulated depth cameras around the workspace, like the paper's Femto Bolts.
+"""Three simulated RGB-D cameras around the workspace, like the paper's Femto Bolts.
 
 Each camera renders PyBullet's depth buffer, linearises it to metric depth along the optical
 axis, adds a Femto/Azure-Kinect-like noise model and marks invalid pixels (out of range,
-grazing angles, background) as NaN. Points are in the ROS optical frame of the camera
-(x right, y down, z forward); ``T_base_camera`` maps them into the robot base frame
+grazing angles, background) as NaN. The colour image rendered with it is registered to the
+depth pixel for pixel, as an RGB-D camera's colour-to-depth registered output is, and carries
+its own sensor noise; invalid pixels keep their colour. Points are in the ROS optical frame of
+the camera (x right, y down, z forward); ``T_base_camera`` maps them into the robot base frame
 ``panda_link0``. The projection matrix is built from the intrinsics ``K`` so that pixel
 ``(r, c)`` holds the point on the ray ``((c - cx) / fx, (r - cy) / fy, 1)`` exactly, with
 the renderer's own pixel sampling position accounted for (TinyRenderer samples pixel
@@ -29,7 +31,7 @@ from voxafford_core.perception.calibration import (
 
 @dataclass
 class CameraConfig:
-    """One depth camera: image size, intrinsics, range, noise, and placement."""
+    """One RGB-D camera: image size, intrinsics, range, and depth and colour noise."""
 
     width: int = param(640, description="Image width (pixels); Femto Bolt NFOV unbinned is 640")
     height: int = param(576, description="Image height (pixels); Femto Bolt NFOV unbinned is 576")
@@ -45,6 +47,9 @@ class CameraConfig:
         80.0, description="Surface angle beyond which pixels are invalid"
     )
     dropout: float = param(0.002, description="Fraction of valid pixels randomly invalidated")
+    colour_noise: float = param(
+        2.0, description="Colour noise standard deviation (8-bit levels, per channel)"
+    )
 
     def __post_init__(self) -> None:
         check_range("CameraConfig", "width", self.width, 16, 4096)
@@ -57,6 +62,7 @@ class CameraConfig:
         check_range("CameraConfig", "noise_sigma_z2", self.noise_sigma_z2, 0.0, 0.1)
         check_range("CameraConfig", "grazing_angle_deg", self.grazing_angle_deg, 1.0, 90.0)
         check_range("CameraConfig", "dropout", self.dropout, 0.0, 0.5)
+        check_range("CameraConfig", "colour_noise", self.colour_noise, 0.0, 64.0)
 
     def scaled(self, width: int, height: int) -> CameraConfig:
         """The same camera at another resolution (intrinsics scaled)."""
@@ -122,12 +128,13 @@ class CameraRigConfig:
 
 @dataclass
 class DepthFrame:
-    """One rendered depth frame.
+    """One rendered RGB-D frame.
 
     ``depth (H, W)`` float32 metres along the optical axis, NaN where invalid;
     ``points_camera (H*W, 3)`` float32 organised (row-major) in the optical frame, NaN where
     invalid; ``seg (H, W)`` int32 PyBullet body ids (-1 background); ``K (3, 3)``;
-    ``T_base_camera (4, 4)`` optical frame → base frame.
+    ``T_base_camera (4, 4)`` optical frame → base frame; ``colours (H*W, 3)`` uint8 RGB of each
+    point, row-major like ``points_camera``, kept where the point is NaN (white background).
     """
 
     name: str
@@ -136,6 +143,7 @@ class DepthFrame:
     seg: np.ndarray
     K: np.ndarray
     T_base_camera: np.ndarray
+    colours: np.ndarray
 
     def points_base(self, valid_only: bool = True) -> np.ndarray:
         """Points ``(M, 3)`` in the base frame (only the valid ones by default)."""
@@ -206,7 +214,11 @@ def view_matrix(t_world_camera: np.ndarray) -> list[float]:
 
 
 class CameraRig:
-    """Renders the rig's cameras in one PyBullet client."""
+    """Renders the rig's cameras in one PyBullet client.
+
+    ``seed`` seeds the noise: depth noise and dropout come from ``rng``, colour noise from a
+    stream of its own, so that a seed's depth is the same whatever the colour noise.
+    """
 
     # NDC sampling offsets per renderer: TinyRenderer's quirk; the OpenGL (EGL) renderer
     # samples pixel centres.
@@ -232,6 +244,9 @@ class CameraRig:
         self.renderer = renderer
         self.t_world_base = np.asarray(t_world_base, dtype=float)
         self.rng = np.random.default_rng(seed)
+        # Spawned, not drawn from ``rng``: colour draws in ``rng`` would shift the depth noise
+        # of every later frame.
+        self.colour_rng = self.rng.spawn(1)[0]
         self.poses = [
             camera_pose(a, e, d, np.asarray(config.look_at))
             for a, e, d in zip(config.azimuths_deg, config.elevations_deg, config.distances)
@@ -242,14 +257,14 @@ class CameraRig:
         return list(self.config.names)
 
     def render(self, index: int, noise: bool = True) -> DepthFrame:
-        """Render camera ``index``; ``noise=False`` gives the exact (ideal) depth."""
+        """Render camera ``index``; ``noise=False`` gives the exact (ideal) depth and colour."""
         cam = self.config.camera
         t_base_cam = self.poses[index]
         near, far = self.config.near, self.config.far
         proj = projection_matrix(cam, near, far, self.PIXEL_OFFSETS[self.renderer])
         view = view_matrix(self.t_world_base @ t_base_cam)
         renderer = p.ER_BULLET_HARDWARE_OPENGL if self.renderer == "egl" else p.ER_TINY_RENDERER
-        _, _, _, zbuf, seg = p.getCameraImage(
+        _, _, rgba, zbuf, seg = p.getCameraImage(
             cam.width,
             cam.height,
             view,
@@ -259,6 +274,8 @@ class CameraRig:
         )
         zbuf = np.asarray(zbuf, dtype=np.float64).reshape(cam.height, cam.width)
         seg = np.asarray(seg, dtype=np.int32).reshape(cam.height, cam.width)
+        # RGBA (H, W, 4) uint8, or a flat list where pybullet was built without numpy.
+        colours = np.asarray(rgba, dtype=np.uint8).reshape(-1, 4)[:, :3]
         depth = far * near / (far - (far - near) * zbuf)
         valid = (zbuf < 1.0 - 1e-7) & (depth >= cam.min_range) & (depth <= cam.max_range)
         rays = self._rays(cam)
@@ -268,10 +285,14 @@ class CameraRig:
             depth = depth + self.rng.normal(size=depth.shape) * sigma
             if cam.dropout > 0:
                 valid &= self.rng.random(depth.shape) >= cam.dropout
+            if cam.colour_noise > 0:
+                shot = self.colour_rng.standard_normal(colours.shape, dtype=np.float32)
+                colours = np.rint(colours + cam.colour_noise * shot).clip(0, 255)
+        colours = np.ascontiguousarray(colours, dtype=np.uint8)
         depth = np.where(valid, depth, np.nan).astype(np.float32)
         pts = (rays * depth[..., None]).reshape(-1, 3).astype(np.float32)
         return DepthFrame(
-            self.config.names[index], depth, pts, seg, intrinsics(cam), t_base_cam.copy()
+            self.config.names[index], depth, pts, seg, intrinsics(cam), t_base_cam.copy(), colours
         )
 
     def render_all(self, noise: bool = True) -> list[DepthFrame]:

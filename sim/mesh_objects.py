@@ -26,11 +26,16 @@ handle affordances (a mug, a pan, a knife); otherwise the union of ``grasp`` and
 (a bottle by its neck or body, a bowl by its rim or wall). Loading fails with a
 :class:`MeshObjectError` that says what to do for a mesh that is missing, empty, non-manifold or
 too large for the Panda's 8 cm stroke (with the scale that would fit).
+
+The object's colour, which the simulated RGB-D cameras see, is its OBJ material's
+(:func:`obj_colour`: the MTL's diffuse ``Kd`` times the mean of its ``map_Kd`` texture, over
+the faces that make the object), else :data:`DEFAULT_COLOUR`.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import math
 import os
@@ -72,6 +77,8 @@ NON_MANIFOLD_LIMIT = 0.005
 
 SURFACE_SAMPLES = 20000
 DEFAULT_MASS = 0.2
+DEFAULT_COLOUR = (0.7, 0.7, 0.7)
+"""RGB in [0, 1] of an object whose mesh names no material (an STL, an OBJ without MTL)."""
 
 
 class MeshObjectError(ValueError):
@@ -136,10 +143,122 @@ class MeshObject:
     source: str
     hulls: int
     notes: list[str] = field(default_factory=list)
+    colour: tuple[float, float, float] = DEFAULT_COLOUR  # RGB in [0, 1], what cameras see
 
 
 # ---------------------------------------------------------------------------------------------
 # Mesh files
+
+
+@functools.lru_cache(maxsize=64)
+def _texture_mean(path: Path) -> np.ndarray | None:
+    """The mean RGB in [0, 1] of an image file, None where it does not load (kept per path:
+    a scanned object's texture takes a second to decode, and resets load it again)."""
+    from matplotlib import image
+
+    try:
+        pixels = np.asarray(image.imread(path))
+    except Exception:  # a missing or unreadable texture: the material's Kd alone
+        return None
+    if pixels.ndim == 2:
+        pixels = np.repeat(pixels[..., None], 3, axis=2)
+    if pixels.ndim != 3 or pixels.shape[2] < 3 or pixels.size == 0:
+        return None
+    rgb = pixels[..., :3].reshape(-1, 3).astype(np.float64)
+    if pixels.dtype.kind in "iu":
+        rgb /= np.iinfo(pixels.dtype).max
+    return rgb.mean(axis=0)
+
+
+def _material_colours(mtl: Path) -> dict[str, np.ndarray]:
+    """Material name -> diffuse RGB in [0, 1] of an MTL file: ``Kd`` (1 where absent) times the
+    mean of its ``map_Kd`` texture where that loads."""
+    colours: dict[str, np.ndarray] = {}
+    name, kd, texture = None, None, None
+
+    def close() -> None:
+        if name is None:
+            return
+        colour = np.asarray(kd if kd is not None else (1.0, 1.0, 1.0), dtype=np.float64)
+        if texture is not None:
+            mean = _texture_mean(mtl.parent / texture)
+            if mean is not None:
+                colour = colour * mean
+        colours[name] = np.clip(colour, 0.0, 1.0)
+
+    for line in mtl.read_text(encoding="utf-8", errors="replace").splitlines():
+        words = line.split()
+        if not words:
+            continue
+        if words[0] == "newmtl":
+            close()
+            name, kd, texture = " ".join(words[1:]), None, None
+        elif words[0] == "Kd" and len(words) >= 4:
+            with contextlib.suppress(ValueError):
+                kd = [float(w) for w in words[1:4]]
+        elif words[0] == "map_Kd" and len(words) >= 2:
+            texture = words[-1]  # options (-s, -o ...) come before the file name
+    close()
+    return colours
+
+
+def obj_colour(
+    path: str | Path,
+    groups: list[str] | None = None,
+    exclude_groups: list[str] | None = None,
+) -> tuple[float, float, float] | None:
+    """The colour an OBJ file's materials give it: the diffuse colour (:func:`_material_colours`)
+    of the material of each face, averaged over the faces of ``groups`` (``o`` / ``g`` names;
+    None: every face) but those of ``exclude_groups``. None where the file names no material
+    library, or none of its materials is found.
+    """
+    path = Path(path)
+    materials: dict[str, np.ndarray] = {}
+    counts: dict[str, int] = {}
+    group, material = "", None
+    try:
+        lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError:
+        return None
+    for line in lines:
+        if line.startswith("f "):
+            if material is not None:
+                if (groups is None or group in groups) and group not in (exclude_groups or ()):
+                    counts[material] = counts.get(material, 0) + 1
+        elif line.startswith(("o ", "g ")):
+            group = line[2:].strip()
+        elif line.startswith("usemtl"):
+            material = line[6:].strip()
+        elif line.startswith("mtllib"):
+            for name in line[6:].split():
+                mtl = path.parent / name
+                if mtl.is_file():
+                    materials.update(_material_colours(mtl))
+    known = {m: n for m, n in counts.items() if m in materials}
+    if not known:
+        return None
+    total = sum(known.values())
+    mean = sum(materials[m] * n for m, n in known.items()) / total
+    return tuple(round(float(c), 4) for c in mean)  # type: ignore[return-value]
+
+
+def _definition_colour(definition) -> tuple[float, float, float] | None:
+    """The colour of a region definition's mesh files (:func:`obj_colour`, each over the
+    definition's groups of it), the mean over the files that give one."""
+    from voxafford_core.data import real_meshes
+
+    found = []
+    for entry in definition.files:
+        try:
+            path = real_meshes.resolve_source(definition.package, entry["path"])
+        except FileNotFoundError:
+            continue
+        colour = obj_colour(path, entry.get("groups"), entry.get("exclude_groups"))
+        if colour is not None:
+            found.append(colour)
+    if not found:
+        return None
+    return tuple(round(float(c), 4) for c in np.mean(found, axis=0))  # type: ignore[return-value]
 
 
 def _read_stl(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -569,6 +688,7 @@ def load_mesh_object(
     definition = None
     groups: list[str]
     collision_mesh: tuple[np.ndarray, np.ndarray] | None = None
+    colour: tuple[float, float, float] | None = None
     if mesh_path.suffix.lower() in (".yaml", ".yml"):
         definition = _labels_definition(mesh_path, None)
         if spec.labels:
@@ -582,10 +702,12 @@ def load_mesh_object(
         vertices, faces = loaded.vertices, loaded.faces
         groups = [loaded.part_names[i] for i in loaded.face_parts]
         transform = np.eye(3)  # load_mesh applied the definition's scale and rotation
+        colour = _definition_colour(definition)
     else:
         if mesh_path.suffix.lower() == ".urdf":
             urdf = read_urdf(mesh_path)
             vertices, faces, groups = read_mesh_file(urdf.visual)
+            colour = obj_colour(urdf.visual) if urdf.visual.suffix.lower() == ".obj" else None
             vertices = vertices * urdf.visual_scale
             cv, cf, _ = read_mesh_file(urdf.collision)
             collision_mesh = (cv * urdf.collision_scale, cf)
@@ -596,6 +718,7 @@ def load_mesh_object(
                 friction = urdf.lateral_friction
         else:
             vertices, faces, groups = read_mesh_file(mesh_path)
+            colour = obj_colour(mesh_path) if mesh_path.suffix.lower() == ".obj" else None
         transform = np.eye(3)
         if spec.labels and Path(spec.labels).suffix.lower() in (".yaml", ".yml"):
             definition = _labels_definition(Path(spec.labels).expanduser(), mesh_path)
@@ -699,6 +822,7 @@ def load_mesh_object(
         source=str(mesh_path),
         hulls=len(pieces),
         notes=notes,
+        colour=colour or DEFAULT_COLOUR,
     )
 
 

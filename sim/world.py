@@ -284,7 +284,7 @@ class SimWorld:
                 self._cache,
                 mass=loaded.mass,
                 surface=(loaded.surface_points, loaded.surface_region),
-                colour=(0.75, 0.55, 0.35, 1.0),
+                colour=(*loaded.colour, 1.0),
                 **friction,
             )
             body.name = loaded.name

@@ -427,8 +427,12 @@ class AffordanceDetector:
         stamps_ns: Mapping[str, int] | None = None,
         now_ns: int | None = None,
         transforms: Mapping[str, np.ndarray] | None = None,
+        colours: Mapping[str, np.ndarray] | None = None,
     ) -> Detection:
         """Answer one request. ``threshold`` <= 0 uses ``perception.default_threshold``.
+        ``colours`` (frame id -> each point's colour, as
+        :meth:`~voxafford_core.perception.PerceptionPipeline.process` takes them) lets
+        perception keep what lies flat on the table.
 
         ``object_name`` (or, when it is empty, an object word of ``query``) chooses the object:
         see the module docstring. The model encodes one object per request.
@@ -461,7 +465,7 @@ class AffordanceDetector:
         query = query.strip()
 
         result = self.pipeline.process(
-            clouds, stamps_ns=stamps_ns, now_ns=now_ns, transforms=transforms
+            clouds, stamps_ns=stamps_ns, now_ns=now_ns, transforms=transforms, colours=colours
         )
         laps.add_stages(result.timings, "perception_")
 

@@ -37,7 +37,7 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header, String
 from visualization_msgs.msg import Marker, MarkerArray
 
-from msg_adapters.point_cloud2 import cloud_to_xyz, create_cloud
+from msg_adapters.point_cloud2 import cloud_to_xyz, colour_field, create_cloud, read_packed_rgb
 from msg_adapters.time import stamp_to_ns
 from voxafford_core import DEFAULT_CHECKPOINT
 from voxafford_core.config import param
@@ -323,9 +323,16 @@ class AffordanceNode(Node):
                 query=query,
                 warnings=warnings,
             )
-        clouds = {}
+        clouds, colours = {}, {}
+        use_colour = self.detector_config.perception.colour_distance > 0
         for msg in items.values():
             clouds[msg.header.frame_id] = cloud_to_xyz(msg)
+            name = colour_field(msg) if use_colour else None
+            if name is not None:
+                try:
+                    colours[msg.header.frame_id] = read_packed_rgb(msg, name)
+                except ValueError as exc:  # not a packed colour: the points alone
+                    warnings.append(f"ignoring the {name!r} field of {msg.header.frame_id}: {exc}")
         with self._lock:
             # Freshness was judged above, per set: the detector does not judge it again.
             detection = self.detector.detect(
@@ -334,6 +341,7 @@ class AffordanceNode(Node):
                 object_name=object_name,
                 threshold=threshold,
                 transforms=self._transforms(list(clouds)),
+                colours=colours or None,
             )
         detection.warnings = warnings + detection.warnings
         for warning in detection.warnings:

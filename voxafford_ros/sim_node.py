@@ -3,7 +3,8 @@
 ``ros2 run voxafford_ros sim_node --ros-args -p object:=mug -p real_time_factor:=0.0``
 
 Publishes ``/camera_{i}/points`` (organized PointCloud2 in each camera's optical frame, sensor-data
-QoS) with ``/camera_{i}/camera_info``, ``/joint_states``, and ``~/ground_truth`` (JSON: object
+QoS: x, y, z float32 and, with ``publish_colour``, the registered colour as PCL's packed float32
+``rgb``) with ``/camera_{i}/camera_info``, ``/joint_states``, and ``~/ground_truth`` (JSON: object
 pose, held, lifted) for tests; writes the cameras' calibration file for affordance_node;
 executes ``trajectory_msgs/JointTrajectory`` from ``trajectory_topic`` (as ros2_control's
 joint_trajectory_controller would: a new trajectory replaces the running one, which stops and
@@ -43,7 +44,7 @@ from trajectory_msgs.msg import JointTrajectory
 from msg_adapters.camera_info import CameraIntrinsics, intrinsics_to_camera_info
 from msg_adapters.geometry import matrix_to_pose
 from msg_adapters.joints import arrays_to_joint_state, joint_trajectory_to_arrays
-from msg_adapters.point_cloud2 import create_cloud
+from msg_adapters.point_cloud2 import create_cloud, pack_rgb
 from sim.arm import PyBulletArm
 from sim.cameras import intrinsics, optical_frame, write_calibration_yaml
 from sim.mesh_objects import DECOMPOSITIONS, MeshObjectSpec
@@ -103,6 +104,11 @@ class SimNodeConfig:
     camera_rate_hz: float = param(2.0, description="Camera clouds per simulated second")
     camera_scale: float = param(
         1.0, description="Camera resolution relative to 640x576 (intrinsics scale with it)"
+    )
+    publish_colour: bool = param(
+        True,
+        description="Camera clouds carry each point's colour (packed float32 'rgb', 16 bytes "
+        "a point); false: x, y, z only (12 bytes a point)",
     )
     joint_state_rate_hz: float = param(50.0, description="/joint_states per simulated second")
     real_time_factor: float = param(
@@ -278,16 +284,19 @@ class SimNode(Node):
 
     def _publish_clouds(self) -> None:
         # One camera at a time, each stamped when it was rendered and sent at once, as three
-        # free-running cameras would: three back-to-back megabyte samples overrun the
-        # receivers' socket buffers and best-effort samples get dropped.
+        # free-running cameras would: three back-to-back samples of several megabytes (5.9 MB
+        # at 640x576 with colour) overrun the receivers' socket buffers and best-effort samples
+        # get dropped.
         rig = self.world.cameras
         for i, name in enumerate(rig.names):
             frame = rig.render(i)
             stamp = self.get_clock().now().to_msg()
             frame_id = optical_frame(name)
             h, w = frame.depth.shape
+            # NaN points keep their colour: the grid stays organised, as a driver's does.
+            fields = {"rgb": pack_rgb(frame.colours)} if self.config.publish_colour else None
             cloud = create_cloud(
-                frame.points_camera.reshape(h, w, 3), frame_id=frame_id, stamp=stamp
+                frame.points_camera.reshape(h, w, 3), fields=fields, frame_id=frame_id, stamp=stamp
             )
             self._cloud_pubs[i].publish(cloud)
             info = intrinsics_to_camera_info(

@@ -15,9 +15,11 @@ from msg_adapters.point_cloud2 import (
     cloud_dtype,
     cloud_to_structured,
     cloud_to_xyz,
+    colour_field,
     create_cloud,
     pack_rgb,
     read_field,
+    read_packed_rgb,
     read_rgb,
     unpack_rgb,
 )
@@ -154,6 +156,26 @@ def test_packed_rgb_round_trip() -> None:
     np.testing.assert_array_equal(read_rgb(msg), rgb)
     as_uint = np.array([0xFF0000, 0x0080FF], dtype=np.uint32)
     np.testing.assert_array_equal(unpack_rgb(as_uint), rgb[:2])
+
+
+def test_packed_rgb_is_read_without_unpacking_or_copying() -> None:
+    rgb = np.random.default_rng(4).integers(0, 256, size=(12, 3)).astype(np.uint8)
+    organised = create_cloud(np.zeros((3, 4, 3)), fields={"rgb": pack_rgb(rgb)})
+    assert colour_field(organised) == "rgb" and organised.point_step == 16
+    bits = read_packed_rgb(organised)
+    assert bits.dtype == np.uint32 and bits.shape == (12,) and not bits.flags.writeable
+    assert not bits.flags.owndata  # a view of the message buffer
+    np.testing.assert_array_equal(unpack_rgb(bits), rgb)
+    # An rgba field (uint32, PCL's PointXYZRGBA) reads the same way; no field: None.
+    rgba = create_cloud(np.zeros((12, 3)), fields={"rgba": pack_rgb(rgb).view(np.uint32)})
+    assert colour_field(rgba) == "rgba"
+    np.testing.assert_array_equal(unpack_rgb(read_packed_rgb(rgba, "rgba")), rgb)
+    assert colour_field(create_cloud(np.zeros((2, 3)))) is None
+    with pytest.raises(ValueError, match="no field 'rgb'"):
+        read_packed_rgb(create_cloud(np.zeros((2, 3))))
+    wide = create_cloud(np.zeros((2, 3)), fields={"rgb": np.zeros(2, dtype=np.float64)})
+    with pytest.raises(ValueError, match="4-byte packed colour"):
+        read_packed_rgb(wide)
 
 
 def test_multi_count_field() -> None:

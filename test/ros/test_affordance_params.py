@@ -8,13 +8,15 @@ a reason, the parameter keeps its value, the loaded model stays, and the node st
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 from node_rig import NodeRig, wait_until
 from rclpy.parameter import Parameter
 
+from msg_adapters.point_cloud2 import create_cloud, pack_rgb
 from voxafford_core.perception.calibration import Calibration, save_calibration
-from voxafford_core.perception.synthetic import render_scene
+from voxafford_core.perception.synthetic import LABEL_BACKGROUND, render_scene
 from voxafford_core.predictor import AffordancePredictor
 from voxafford_ros.affordance_node import AffordanceNode
 
@@ -72,6 +74,7 @@ BAD_VALUES = [
     ("perception.sync_slop_s", 0.0, ["sync_slop_s must be > 0"]),
     ("perception.sync_queue_size", 0, ["sync_queue_size must be in [1, 1000]"]),
     ("perception.max_cloud_age_s", -1.0, ["max_cloud_age_s must be > 0"]),
+    ("perception.colour_distance", 2.0, ["colour_distance must be in"]),
     ("samplings", 0, ["samplings must be >= 1"]),
     ("cloud_topics", ["/other/points"], ["read-only"]),
     ("use_tf", False, ["read-only"]),
@@ -145,6 +148,47 @@ def test_max_cloud_age_takes_effect_live(fresh_rig) -> None:
     assert rig.set("perception.max_cloud_age_s", 1.0).successful
     reply = rig.detect()
     assert reply.success and "stale" not in reply.message, reply.message
+
+
+def test_coloured_clouds_reach_perception_and_colour_distance_takes_effect(
+    fresh_rig, scene
+) -> None:
+    rig = fresh_rig
+    table, other = np.array([191, 140, 89]), np.array([40, 90, 200])
+    for i in range(3):
+        frame = f"camera_{i}_depth_optical_frame"
+        rgb = np.where((scene.labels[frame] == LABEL_BACKGROUND)[:, None], table, other)
+        rig.msgs[i] = create_cloud(
+            scene.clouds[frame], frame_id=frame, fields={"rgb": pack_rgb(rgb.astype(np.uint8))}
+        )
+    answers = []
+
+    def answered(check) -> bool:
+        answers.append(rig.node.detect("grasp the mug by its handle"))
+        return check(answers[-1])
+
+    # Until the coloured clouds have replaced the plain ones at the node.
+    assert wait_until(lambda: answered(lambda d: d.perception.table_colour is not None), 10.0)
+    coloured = answers[-1]
+    assert coloured.success, coloured.message
+    perception = coloured.perception
+    np.testing.assert_array_equal(perception.table_colour, table)
+    assert perception.colour_voxels > 0  # the objects' bottom layers, which depth took for table
+    assert rig.set("perception.colour_distance", 0.0).successful
+    plain = rig.node.detect("grasp the mug by its handle")
+    assert plain.success and plain.perception.colour_voxels == 0
+    assert plain.perception.table_colour is None
+    assert len(plain.perception.fused) == len(perception.fused)
+    # A field named rgb that is not a packed colour: the points alone, with a warning.
+    assert rig.set("perception.colour_distance", 0.035).successful
+    for i in range(3):
+        frame = f"camera_{i}_depth_optical_frame"
+        wrong = np.zeros(len(scene.clouds[frame]), dtype=np.float64)
+        rig.msgs[i] = create_cloud(scene.clouds[frame], frame_id=frame, fields={"rgb": wrong})
+    assert wait_until(lambda: answered(lambda d: d.perception.table_colour is None), 10.0)
+    odd = answers[-1]
+    assert odd.success and odd.perception.colour_voxels == 0, odd.message
+    assert any("ignoring the 'rgb' field" in w for w in odd.warnings), odd.warnings
 
 
 def test_sync_slop_and_queue_take_effect_live(fresh_rig) -> None:

@@ -16,7 +16,7 @@ from std_msgs.msg import Float64, String
 from trajectory_msgs.msg import JointTrajectory
 
 from msg_adapters.joints import arrays_to_joint_trajectory, joint_state_to_arrays
-from msg_adapters.point_cloud2 import cloud_to_xyz
+from msg_adapters.point_cloud2 import cloud_to_xyz, field_names, read_rgb
 from voxafford_core.grasping.trajectory import TrajectoryConfig, plan_segment
 from voxafford_core.perception.calibration import load_calibration
 from voxafford_core.robot import PANDA_JOINT_NAMES
@@ -86,6 +86,17 @@ def test_cameras_calibration_and_state(sim, tmp_path, wait_until) -> None:
     base = xyz @ t[:3, :3].T + t[:3, 3]
     # Most of what the camera sees is the table top, z = 0 in the base frame.
     assert abs(np.median(base[:, 2])) < 0.01
+    # publish_colour (default true): PCL's packed rgb after x, y, z, on every point of the grid.
+    assert field_names(cloud) == ["x", "y", "z", "rgb"] and cloud.point_step == 16
+    rgb = read_rgb(cloud)
+    assert rgb.shape == (144 * 160, 3)
+    on_table = np.abs(base[:, 2]) < 0.005
+    finite = np.isfinite(cloud_to_xyz(cloud)).all(axis=1)
+    # The table's wood (table.png, mean (211, 186, 154)), shaded: red over blue as in the texture.
+    table_rgb = rgb[finite][on_table].astype(float).mean(axis=0)
+    assert table_rgb[0] / table_rgb[2] == pytest.approx(211 / 154, rel=0.05)
+    # Invalid (NaN) points keep their pixel's colour: none is zeroed.
+    assert (~finite).any() and rgb[~finite].max(axis=1).min() > 50
     joints = got["joints"][-1]
     assert list(joints.name)[:7] == list(ARM) and len(joints.name) == 9
     truth = got["truth"][-1]
@@ -208,7 +219,10 @@ def test_reset_scene_with_a_mesh_and_clutter(sim, tmp_path, wait_until) -> None:
     assert not bad.success and "does not exist" in bad.message
 
 
-def test_a_bad_object_mesh_leaves_the_table_empty(ros_context, tmp_path) -> None:
+def test_a_bad_object_mesh_leaves_the_table_empty(ros_context, tmp_path, wait_until) -> None:
+    import rclpy
+
+    # Also the clouds without colour (one node start for both: starting a node is slow).
     node = SimNode(
         context=ros_context,
         parameter_overrides=[
@@ -217,11 +231,27 @@ def test_a_bad_object_mesh_leaves_the_table_empty(ros_context, tmp_path) -> None
             Parameter("calibration_file", value=str(tmp_path / "cameras.yaml")),
             Parameter("world.renderer", value="tiny"),
             Parameter("object_mesh", value=str(tmp_path / "missing.obj")),
+            Parameter("publish_colour", value=False),
         ],
     )
+    probe = rclpy.create_node("sim_probe", context=ros_context)
+    clouds: list[PointCloud2] = []
+    probe.create_subscription(
+        PointCloud2, "/camera_0/points", clouds.append, qos_profile_sensor_data
+    )
+    executor = MultiThreadedExecutor(num_threads=2, context=ros_context)
+    executor.add_node(probe)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
     try:
         assert node.world.objects == [] and node.world.object is None
         assert "does not exist" in node._scene_error and "missing.obj" in node._scene_error
+        assert wait_until(lambda: clouds)
+        cloud = clouds[-1]
+        assert field_names(cloud) == ["x", "y", "z"] and cloud.point_step == 12
+        assert (cloud.height, cloud.width) == (144, 160)
     finally:
+        executor.shutdown(timeout_sec=5)
         node.close()
         node.destroy_node()
+        probe.destroy_node()

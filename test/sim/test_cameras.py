@@ -1,10 +1,12 @@
-"""Depth cameras: exact back-projection, the noise model, calibration output."""
+"""RGB-D cameras: exact back-projection, the noise models, colour, calibration output."""
+
+from dataclasses import replace
 
 import numpy as np
 import pybullet as p
 import pytest
 
-from sim.cameras import CameraConfig, optical_frame, write_calibration_yaml
+from sim.cameras import CameraConfig, CameraRig, optical_frame, write_calibration_yaml
 from sim.world import SimWorldConfig
 from voxafford_core.perception.calibration import load_calibration
 
@@ -100,6 +102,67 @@ def test_noise_model_and_invalid_pixels(scene):
     assert np.all(np.isnan(noisy.points_camera[invalid.reshape(-1)]))
     assert noisy.points_camera.shape == (cam.width * cam.height, 3)
     assert noisy.seg.shape == (cam.height, cam.width)
+
+
+def chromaticity(rgb: np.ndarray) -> np.ndarray:
+    """``(3,)`` mean of ``rgb (N, 3)`` over its sum: the colour with the shading divided out."""
+    mean = rgb.astype(np.float64).mean(axis=0)
+    return mean / mean.sum()
+
+
+def test_colours_are_registered_to_the_depth_pixels(scene):
+    frame = scene.cameras.render(0, noise=False)
+    cam = scene.cameras.config.camera
+    assert frame.colours.shape == (cam.width * cam.height, 3) and frame.colours.dtype == np.uint8
+    seg = frame.seg.reshape(-1)
+    table = frame.colours[seg == scene.table]
+    mug = frame.colours[seg == scene.object.body_id]
+    assert len(table) > 10_000 and len(mug) > 300
+    # The table is pybullet_data's table.png, mean colour (211, 186, 154); the mug is
+    # rgba (0.85, 0.3, 0.2) (sim/objects.py). Shading scales the channels alike.
+    texture = np.array([211.0, 186.0, 154.0])
+    np.testing.assert_allclose(chromaticity(table), texture / texture.sum(), atol=0.01)
+    np.testing.assert_allclose(chromaticity(mug), np.array([0.85, 0.3, 0.2]) / 1.35, atol=0.01)
+    assert chromaticity(mug)[0] - chromaticity(table)[0] > 0.2
+    # Background pixels (NaN points) keep the renderer's white.
+    assert np.all(frame.colours[seg == -1] == 255)
+    # Ideal colours are the renderer's, the same every time.
+    assert np.array_equal(scene.cameras.render(0, noise=False).colours, frame.colours)
+
+
+def test_a_pybullet_without_numpy_renders_the_same_frame(scene, monkeypatch):
+    ideal = scene.cameras.render(2, noise=False)
+    render = p.getCameraImage
+
+    def as_lists(*args, **kwargs):  # what a build without numpy returns: flat lists
+        w, h, *images = render(*args, **kwargs)
+        return (w, h, *(np.asarray(a).reshape(-1).tolist() for a in images))
+
+    monkeypatch.setattr(p, "getCameraImage", as_lists)
+    frame = scene.cameras.render(2, noise=False)
+    assert np.array_equal(frame.colours, ideal.colours)
+    assert frame.depth.tobytes() == ideal.depth.tobytes()
+    assert np.array_equal(frame.seg, ideal.seg)
+
+
+def test_colour_noise_leaves_the_seeded_depth_as_it_was(scene):
+    cfg = scene.cameras.config
+    quiet = replace(cfg, camera=replace(cfg.camera, colour_noise=0.0))
+    noisy = CameraRig(scene.client, cfg, scene.t_world_base, seed=4)
+    plain = CameraRig(scene.client, quiet, scene.t_world_base, seed=4)
+    # Later frames too: colour noise does not shift the depth noise of the next render.
+    for i in (1, 2, 0):
+        a, b = noisy.render(i), plain.render(i)
+        assert a.depth.tobytes() == b.depth.tobytes()
+        assert a.points_camera.tobytes() == b.points_camera.tobytes()
+    ideal = plain.render(0, noise=False).colours.astype(np.int64)
+    assert np.array_equal(b.colours, ideal)  # colour_noise 0: the renderer's colours
+    diff = a.colours - ideal
+    unclipped = np.all((ideal > 10) & (ideal < 245), axis=1)
+    assert np.std(diff[unclipped]) == pytest.approx(cfg.camera.colour_noise, rel=0.05)
+    assert abs(np.mean(diff[unclipped])) < 0.05
+    with pytest.raises(ValueError, match="colour_noise"):
+        CameraConfig(colour_noise=65.0)
 
 
 def test_calibration_yaml_round_trip(scene, tmp_path):

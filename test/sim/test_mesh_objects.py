@@ -11,12 +11,14 @@ import pytest
 from sim_test_helpers import small_world_config
 
 from sim.mesh_objects import (
+    DEFAULT_COLOUR,
     MAX_GRASP_WIDTH,
     MeshObjectError,
     MeshObjectSpec,
     decompose,
     load_mesh_object,
     narrowest_region_width,
+    obj_colour,
     read_mesh_file,
 )
 from sim.world import SimWorld
@@ -249,6 +251,37 @@ def test_per_vertex_labels_and_unlabelled_meshes(tmp_path, cache):
         load_mesh_object(MeshObjectSpec(str(mesh), labels=str(wrong)))
     plain = load_mesh_object(MeshObjectSpec(str(mesh), decomposition="hull"))
     assert plain.surface_region.all() and "whole surface" in plain.notes[0]
+
+
+def test_the_object_takes_its_colour_from_its_materials(tmp_path, cache):
+    from matplotlib import image
+
+    mesh = mug_like(tmp_path / "mug.obj")
+    plain = load_mesh_object(MeshObjectSpec(str(mesh), decomposition="hull"))
+    assert plain.colour == DEFAULT_COLOUR  # no material library
+    # The body red (Kd), the handle a texture whose mean is (0.2, 0.4, 0.6) under a white Kd.
+    texture = np.zeros((4, 4, 3))
+    texture[:2] = (0.1, 0.3, 0.5)
+    texture[2:] = (0.3, 0.5, 0.7)
+    image.imsave(tmp_path / "wood.png", texture)
+    (tmp_path / "mug.mtl").write_text(
+        "newmtl red\nKd 0.9 0.1 0.1\n\nnewmtl textured\nKd 1 1 1\nmap_Kd -s 1 1 1 wood.png\n"
+    )
+    lines = mesh.read_text().splitlines()
+    handle = lines.index("o handle")
+    lines = ["mtllib mug.mtl", lines[0], "usemtl red", *lines[1:handle], lines[handle]]
+    lines += ["usemtl textured", *mesh.read_text().splitlines()[handle + 1 :]]
+    mesh.write_text("\n".join(lines) + "\n")
+    assert obj_colour(mesh, groups=["body"]) == pytest.approx((0.9, 0.1, 0.1))
+    assert obj_colour(mesh, groups=["handle"]) == pytest.approx((0.2, 0.4, 0.6), abs=0.01)
+    both = obj_colour(mesh)  # 12 faces each
+    assert both == pytest.approx((0.55, 0.25, 0.35), abs=0.01)
+    assert obj_colour(mesh, exclude_groups=["handle"]) == pytest.approx((0.9, 0.1, 0.1))
+    coloured = load_mesh_object(MeshObjectSpec(str(mesh), decomposition="hull"))
+    assert coloured.colour == pytest.approx(both)
+    # A material library that is not there: no colour, and no error.
+    mesh.write_text(mesh.read_text().replace("mtllib mug.mtl", "mtllib gone.mtl"))
+    assert obj_colour(mesh) is None
 
 
 def test_pybullet_mug_from_its_region_definition(cache):

@@ -66,6 +66,14 @@ class PerceptionConfig:
         description="Fewest inlier voxels for a table plane; below this no plane is removed (a "
         "warning says so)",
     )
+    colour_distance: float = param(
+        0.035,
+        description="With coloured clouds (an rgb field), voxels on the table plane whose points "
+        "mostly differ from the table's colour are kept as objects lying flat on the table, too "
+        "thin for depth alone (a knife, a spoon): a chromaticity (R, G) / (R + G + B) farther "
+        "than this from the table's, which shadows leave alone, or a brightness far outside the "
+        "table's; 0 disables (0 to 1)",
+    )
     cluster_eps: float = param(
         0.01,
         description="Voxels closer than this belong to the same object, metres (voxel_size to "
@@ -124,6 +132,7 @@ class PerceptionConfig:
         _int_range(owner, "plane_sample_points", self.plane_sample_points, 100, 1_000_000)
         check_range(owner, "plane_max_tilt_deg", self.plane_max_tilt_deg, 0.0, 90.0)
         _int_range(owner, "plane_min_inliers", self.plane_min_inliers, 3, 10**9)
+        check_range(owner, "colour_distance", self.colour_distance, 0.0, 1.0)
         check_range(owner, "cluster_eps", self.cluster_eps, self.voxel_size, 5 * self.voxel_size)
         _int_range(owner, "cluster_min_points", self.cluster_min_points, 1, 10**9)
         _int_range(

@@ -4,6 +4,9 @@
 box, voxel-downsamples, removes the table plane and isolated voxels, clusters what is left and
 chooses a default target object (``target_selection``; a caller that knows which object it
 wants, e.g. by its category, takes another cluster with :meth:`PerceptionResult.with_target`).
+Clouds that come with colours (RGB-D cameras) also keep what lies flat on the table: voxels on
+the table plane whose colour is not the table's (``colour_distance``), which depth alone cannot
+tell from the table (a table knife is 2 mm thick, under the depth noise).
 The object cloud the affordance model sees is
 ``PerceptionResult.object_points``: the voxel centroids of the target, so a model's per-point
 scores for those points need no mapping. For the raw (not downsampled) points of the object,
@@ -33,11 +36,15 @@ from voxafford_core.perception.errors import CalibrationError, CloudError, Unkno
 from voxafford_core.perception.stages import (
     KeyIndex,
     VoxelGrid,
+    as_colours,
     as_points,
     choose_target,
     connected_components,
     fit_table_plane,
+    off_table_colour,
     transform_crop,
+    transform_crop_coloured,
+    voxel_colours,
 )
 
 
@@ -63,6 +70,9 @@ class PerceptionResult:
             add up to ``total``, which is included.
         warnings: recoverable problems, for the node to log (a stale camera is named here).
         frames: frame ids of the clouds that were used.
+        table_colour: ``(3,)`` the table's colour (8-bit RGB) where the clouds had colours and a
+            table plane was found, else None.
+        colour_voxels: voxels on the table plane kept as objects for their colour.
     """
 
     success: bool
@@ -76,6 +86,8 @@ class PerceptionResult:
     timings: dict[str, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     frames: list[str] = field(default_factory=list)
+    table_colour: np.ndarray | None = None
+    colour_voxels: int = 0
     # Cropped raw points (3, n) and their voxel rows in ``fused`` (n,), for raw_object_points().
     _raw: np.ndarray | None = field(default=None, repr=False)
     _inverse: np.ndarray | None = field(default=None, repr=False)
@@ -212,6 +224,7 @@ class PerceptionPipeline:
         stamps_ns: Mapping[str, int] | None = None,
         now_ns: int | None = None,
         transforms: Mapping[str, np.ndarray] | None = None,
+        colours: Mapping[str, np.ndarray] | None = None,
     ) -> PerceptionResult:
         """Find the target object in ``clouds``.
 
@@ -222,6 +235,11 @@ class PerceptionPipeline:
                 with both, clouds older than ``max_cloud_age_s`` are skipped with a warning.
             transforms: frame id -> ``(4, 4)`` ``T_base_frame`` (e.g. from TF), overriding the
                 calibration for those frames.
+            colours: frame id -> each point's colour: ``(N_i, 3)`` 8-bit RGB or ``(N_i,)``
+                packed ``0x00RRGGBB`` (PointCloud2's ``rgb`` field), organised like the cloud
+                or not. Used to keep what lies flat on the table (``colour_distance``); a
+                frame without colours, or with colours that do not fit its cloud (a warning
+                says so), is used without.
 
         Returns:
             A :class:`PerceptionResult`; ``success=False`` with a message on bad input.
@@ -230,7 +248,7 @@ class PerceptionPipeline:
         """
         start = time.perf_counter()
         with self._lock:
-            return self._process(clouds, stamps_ns, now_ns, transforms, start)
+            return self._process(clouds, stamps_ns, now_ns, transforms, colours, start)
 
     def _process(
         self,
@@ -238,6 +256,7 @@ class PerceptionPipeline:
         stamps_ns: Mapping[str, int] | None,
         now_ns: int | None,
         transforms: Mapping[str, np.ndarray] | None,
+        colours: Mapping[str, np.ndarray] | None,
         start: float,
     ) -> PerceptionResult:
         cfg = self.config
@@ -262,8 +281,10 @@ class PerceptionPipeline:
         if isinstance(stale, str):
             return fail(stale)
         parts: list[np.ndarray] = []
+        part_colours: list[np.ndarray | None] = []
         frames: list[str] = []
         received = 0
+        use_colour = cfg.colour_distance > 0 and isinstance(colours, Mapping)
         for frame, cloud in clouds.items():
             if frame in stale:
                 warnings.append(stale[frame])
@@ -274,7 +295,23 @@ class PerceptionPipeline:
             except (UnknownFrameError, CloudError, CalibrationError) as exc:
                 return fail(str(exc))
             received += len(points)
-            cropped = transform_crop(points, transform, self._lo, self._hi)
+            colour = None
+            if use_colour and frame in colours:  # type: ignore[operator]
+                try:
+                    colour = as_colours(
+                        colours[frame],  # type: ignore[index]
+                        len(points),
+                        f"colours of frame {frame!r}",
+                    )
+                except CloudError as exc:
+                    warnings.append(f"{exc}; using the cloud without colours")
+            if colour is None:
+                cropped = transform_crop(points, transform, self._lo, self._hi)
+            else:
+                cropped, colour = transform_crop_coloured(
+                    points, colour, transform, self._lo, self._hi
+                )
+            part_colours.append(colour)
             if cropped.shape[1] == 0:
                 warnings.append(
                     f"camera frame {frame!r}: none of its {len(points)} points is finite and "
@@ -288,6 +325,7 @@ class PerceptionPipeline:
                 f"{cfg.max_cloud_age_s} s: " + "; ".join(warnings)
             )
         raw = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=1)
+        raw_colours, coloured = _join_colours(parts, part_colours)
         lap("transform_crop")
         if raw.shape[1] == 0:
             return fail(
@@ -297,7 +335,7 @@ class PerceptionPipeline:
                 frames=frames,
             )
 
-        fused, keys, _, inverse = self._index.downsample(raw)
+        fused, keys, counts, inverse = self._index.downsample(raw)
         lap("voxelize")
 
         plane, inliers = fit_table_plane(
@@ -309,6 +347,7 @@ class PerceptionPipeline:
             min_inliers=cfg.plane_min_inliers,
             rng=self._rng,
         )
+        height = None
         if plane is None:
             warnings.append(
                 f"no table plane found (best had {inliers} inlier voxels, plane_min_inliers = "
@@ -316,10 +355,23 @@ class PerceptionPipeline:
             )
             above = np.arange(len(fused))
         else:
-            above = np.flatnonzero(
-                fused @ plane[:3].astype(np.float32) + plane[3] > cfg.table_clearance
-            )
+            height = fused @ plane[:3].astype(np.float32) + np.float32(plane[3])
+            above = np.flatnonzero(height > cfg.table_clearance)
         lap("plane")
+
+        table_colour, flat = None, 0
+        if height is not None and raw_colours is not None:
+            kept, table_colour = off_table_colour(
+                height,
+                voxel_colours(inverse, raw_colours, coloured, len(fused), counts),
+                band=(-cfg.plane_distance_threshold, cfg.table_clearance),
+                inlier_distance=cfg.plane_distance_threshold,
+                min_distance=cfg.colour_distance,
+            )
+            if len(kept):
+                flat = len(kept)
+                above = np.union1d(above, kept)
+        lap("colour")
 
         if cfg.outlier_min_neighbors > 0 and len(above):
             counts = (self._index.neighbours(keys[above], self._outlier_offsets) >= 0).sum(axis=1)
@@ -354,6 +406,8 @@ class PerceptionPipeline:
             cluster_indices=cluster_indices,
             plane=plane,
             frames=frames,
+            table_colour=table_colour,
+            colour_voxels=flat,
         )
         if not clusters:
             return fail(
@@ -418,6 +472,23 @@ class PerceptionPipeline:
                     f"(max_cloud_age_s = {self.config.max_cloud_age_s}); using the others"
                 )
         return out
+
+
+def _join_colours(
+    parts: list[np.ndarray], colours: list[np.ndarray | None]
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The cropped clouds' colours as one ``(n, 3)`` uint8 array beside the joined points, and
+    which points have one (None: all do); ``(None, None)`` when no cloud has colours."""
+    if all(c is None for c in colours):
+        return None, None
+    if all(c is not None for c in colours):
+        return (colours[0] if len(colours) == 1 else np.concatenate(colours)), None  # type: ignore[arg-type]
+    joined = [
+        c if c is not None else np.zeros((p.shape[1], 3), dtype=np.uint8)
+        for p, c in zip(parts, colours)
+    ]
+    has = [np.full(p.shape[1], c is not None) for p, c in zip(parts, colours)]
+    return np.concatenate(joined), np.concatenate(has)
 
 
 def _is_int(value: object) -> bool:

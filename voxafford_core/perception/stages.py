@@ -56,14 +56,53 @@ def as_points(cloud: object, name: str = "cloud") -> np.ndarray:
     return arr if arr.dtype == np.float32 else arr.astype(np.float32)
 
 
-def transform_crop(
-    points: np.ndarray, transform: np.ndarray, lo: np.ndarray, hi: np.ndarray
-) -> np.ndarray:
-    """Points ``(N, 3)`` in a camera frame -> ``(3, n)`` float32 base-frame points in the box.
+def as_colours(colours: object, count: int, name: str = "colours") -> np.ndarray:
+    """Validate one cloud's colours: ``(N, 3)`` (or organised ``(H, W, 3)``) 8-bit RGB, or
+    ``(N,)`` (or ``(H, W)``) packed ``0x00RRGGBB`` as PointCloud2's ``rgb`` field holds them
+    (float32 or uint32 bits), one per point of a cloud of ``count`` points. Returns ``(N, 3)``
+    uint8 or ``(N,)`` uint32 (a view where it can be).
 
-    ``transform`` ``(4, 4)`` maps camera to base; ``lo``, ``hi`` ``(3,)`` are the box corners
-    (inclusive). Non-finite points are dropped because they fail the comparisons.
+    Raises:
+        CloudError: not one colour per point, or not colours.
     """
+    try:
+        arr = np.asarray(colours)
+    except Exception as exc:  # arbitrary objects: report, do not crash
+        raise CloudError(f"{name}: cannot be read as an array ({exc})") from None
+    if arr.ndim == 3 and arr.shape[2] == 3:
+        arr = arr.reshape(-1, 3)
+    elif arr.ndim == 2 and arr.shape[1] != 3:
+        arr = arr.reshape(-1)
+    if arr.ndim == 1 and arr.dtype.itemsize == 4 and arr.dtype.kind in "fiu":
+        packed = arr.view(np.uint32)
+    elif arr.ndim == 2 and arr.shape[1] == 3 and arr.dtype.kind in "iu":
+        packed = None
+    else:
+        raise CloudError(
+            f"{name}: expected (N, 3) 8-bit RGB or (N,) packed rgb, got shape {arr.shape} of "
+            f"dtype {arr.dtype}"
+        )
+    if len(arr) != count:
+        raise CloudError(f"{name}: {len(arr)} colours for {count} points; give one per point")
+    if packed is not None:
+        return packed
+    return arr if arr.dtype == np.uint8 else np.clip(arr, 0, 255).astype(np.uint8)
+
+
+def _unpack(colours: np.ndarray) -> np.ndarray:
+    """``(n,)`` packed uint32 -> ``(n, 3)`` uint8; ``(n, 3)`` uint8 as it is."""
+    if colours.ndim == 2:
+        return colours
+    out = np.empty((len(colours), 3), dtype=np.uint8)
+    out[:, 0] = colours >> 16
+    out[:, 1] = colours >> 8
+    out[:, 2] = colours
+    return out
+
+
+def _crop_mask(
+    points: np.ndarray, transform: np.ndarray, lo: np.ndarray, hi: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     rot = np.asarray(transform[:3, :3], dtype=np.float32)
     shift = np.asarray(transform[:3, 3], dtype=np.float32)
     # (3, 3) @ (3, N): one BLAS call, and each coordinate becomes a contiguous row. The shift
@@ -77,6 +116,36 @@ def transform_crop(
         keep &= q[1] <= hi_r[1]
         keep &= q[2] >= lo_r[2]
         keep &= q[2] <= hi_r[2]
+    return q, keep, shift
+
+
+def transform_crop(
+    points: np.ndarray, transform: np.ndarray, lo: np.ndarray, hi: np.ndarray
+) -> np.ndarray:
+    """Points ``(N, 3)`` in a camera frame -> ``(3, n)`` float32 base-frame points in the box.
+
+    ``transform`` ``(4, 4)`` maps camera to base; ``lo``, ``hi`` ``(3,)`` are the box corners
+    (inclusive). Non-finite points are dropped because they fail the comparisons.
+    """
+    q, keep, shift = _crop_mask(points, transform, lo, hi)
+    return _shift_kept(q, keep, shift)
+
+
+def transform_crop_coloured(
+    points: np.ndarray,
+    colours: np.ndarray,
+    transform: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`transform_crop` with each point's colour (:func:`as_colours`' forms): the
+    cropped points ``(3, n)`` and their colours ``(n, 3)`` uint8 (packed colours are unpacked
+    after the crop, so only the survivors cost anything)."""
+    q, keep, shift = _crop_mask(points, transform, lo, hi)
+    return _shift_kept(q, keep, shift), _unpack(colours[keep])
+
+
+def _shift_kept(q: np.ndarray, keep: np.ndarray, shift: np.ndarray) -> np.ndarray:
     # Row by row: numpy's 2-D boolean indexing along axis 1 is several times slower. (Rounding
     # may leave a point a hair outside the box; the voxel grid's padding absorbs that.)
     n = int(np.count_nonzero(keep))
@@ -283,6 +352,85 @@ def fit_table_plane(
     ):
         return None, count
     return np.array([*normal, offset]), count
+
+
+#: Brightness, as a fraction of the table's, outside which a point is not table whatever its
+#: chromaticity: far darker than a shadow (a black pan or bowl, whose chromaticity is noise)
+#: or far brighter than a highlight. Shadows and highlights on the table stay inside.
+TABLE_BRIGHTNESS_RANGE: tuple[float, float] = (0.45, 1.8)
+
+
+def voxel_colours(
+    inverse: np.ndarray,
+    colours: np.ndarray,
+    coloured: np.ndarray | None,
+    voxels: int,
+    counts: np.ndarray | None = None,
+) -> np.ndarray:
+    """Each voxel's mean colour ``(M, 3)`` float32 (8-bit RGB; NaN for a voxel with no
+    coloured point) from the points' ``colours (n, 3)`` uint8, their voxels ``inverse (n,)``
+    and which have a colour ``coloured (n,)`` (None: all, and then ``counts``, the points per
+    voxel that :meth:`KeyIndex.downsample` gives, saves counting them again)."""
+    where = inverse if coloured is None else inverse[coloured]
+    rgb = colours if coloured is None else colours[coloured]
+    if coloured is not None or counts is None:
+        counts = np.bincount(where, minlength=voxels)
+    counts = counts.astype(np.float64)
+    out = np.empty((voxels, 3), dtype=np.float32)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for k in range(3):
+            out[:, k] = np.bincount(where, weights=rgb[:, k], minlength=voxels) / counts
+    return out
+
+
+def off_table_colour(
+    height: np.ndarray,
+    colours: np.ndarray,
+    *,
+    band: tuple[float, float],
+    inlier_distance: float,
+    min_distance: float,
+    max_reference: int = 4096,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Voxels on the table plane that are not of the table's colour: what lies flat on the
+    table (a knife, a spoon, a cloth), thinner than the depth noise.
+
+    Colours are compared by chromaticity, ``(R, G) / (R + G + B)``, which a shadow or a
+    highlight leaves alone: the table's colour is the per-channel median of the plane's inlier
+    voxels (``|height| <= inlier_distance``; at most ``max_reference`` of them, evenly spaced).
+    A voxel in the ``band`` of heights is kept when
+    its mean colour's chromaticity is farther than ``min_distance`` from the table's, or its
+    brightness is outside :data:`TABLE_BRIGHTNESS_RANGE` of the table's. A voxel is judged by
+    the mean of its points, so one that an object's edge only touches stays table.
+
+    Args:
+        height: ``(M,)`` each voxel's height above the table plane, metres.
+        colours: ``(M, 3)`` each voxel's mean colour (:func:`voxel_colours`; NaN: none).
+        band: ``(low, high)`` heights of the voxels looked at.
+
+    Returns:
+        ``(voxels, table_colour)``: the kept voxels' indices, sorted; the table's colour
+        ``(3,)`` float32, 8-bit RGB (None when no coloured voxel lies on the plane).
+    """
+    known = ~np.isnan(colours[:, 0])
+    look = np.flatnonzero(known & (height >= band[0]) & (height <= band[1]))
+    empty = np.zeros(0, dtype=np.int64)
+    reference = look[np.abs(height[look]) <= inlier_distance]
+    if len(reference) == 0:
+        return empty, None
+    if len(reference) > max_reference:
+        reference = reference[:: -(-len(reference) // max_reference)]
+    table = np.median(colours[reference], axis=0).astype(np.float32)
+    rgb = colours[look]
+    brightness = rgb.sum(axis=1)
+    table_brightness = max(float(table.sum()), 1.0)
+    chroma = rgb[:, :2] / np.maximum(brightness, 1.0)[:, None]
+    diff = chroma - table[:2] / table_brightness
+    ratio = brightness / table_brightness
+    low, high = TABLE_BRIGHTNESS_RANGE
+    off = np.einsum("ij,ij->i", diff, diff) > np.float32(min_distance) ** 2
+    off |= (ratio < low) | (ratio > high)
+    return look[off], table
 
 
 def connected_components(neighbours: np.ndarray) -> np.ndarray:

@@ -99,7 +99,7 @@ def test_stage_timings_add_up_to_the_total() -> None:
         stages = sum(v for k, v in result.timings.items() if k != "total")
         assert result.timings["total"] == pytest.approx(stages, rel=1e-9)
     assert list(ok.timings) == [
-        "transform_crop", "voxelize", "plane", "outliers", "cluster", "select", "total"
+        "transform_crop", "voxelize", "plane", "colour", "outliers", "cluster", "select", "total"
     ]  # fmt: skip
     assert not failed.success and list(failed.timings) == ["failed", "total"]
 
@@ -235,3 +235,87 @@ def test_transforms_override_the_calibration() -> None:
         _pipeline().process({"tf_frame": shifted}, transforms={"tf_frame": broken}),
         "not orthonormal",
     )
+
+
+TABLE_RGB, KNIFE_RGB, BOX_RGB = (191, 140, 89), (178, 178, 178), (200, 30, 30)
+
+
+def _flat_knife_scene(seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The table and box of :func:`tabletop`, and a 20 x 2 cm plate 2 mm thick lying on the
+    table (a table knife: within the depth noise of the table), each in its own colour with
+    a little noise, and a shadow on the table: points ``(N, 3)``, colours ``(N, 3)`` uint8, labels (the knife is 3)."""
+    rng = np.random.default_rng(seed)
+    points, labels = tabletop(seed)
+    knife = (np.abs(points[:, 0] - 0.45) < 0.1) & (np.abs(points[:, 1] + 0.2) < 0.01)
+    knife &= labels == TABLE
+    points = points.copy()
+    points[knife, 2] += 0.002
+    labels = np.where(knife, 3, labels)
+    palette = {TABLE: TABLE_RGB, BOX_A: BOX_RGB, 3: KNIFE_RGB}
+    colours = np.array([palette.get(int(k), BOX_RGB) for k in labels], dtype=np.float64)
+    # A shadow on the table: darker, the same chromaticity; not an object.
+    shadow = (labels == TABLE) & (np.abs(points[:, 0] - 0.35) < 0.06)
+    shadow &= np.abs(points[:, 1] - 0.28) < 0.08
+    colours[shadow] *= 0.6
+    colours += rng.normal(0.0, 2.0, colours.shape)
+    return points, np.clip(colours, 0, 255).astype(np.uint8), labels
+
+
+def test_colour_keeps_what_lies_flat_on_the_table() -> None:
+    points, colours, _ = _flat_knife_scene()
+    pipeline = _pipeline(target_selection="largest")
+    plain = pipeline.process({BASE: points})
+    coloured = pipeline.process({BASE: points}, colours={BASE: colours})
+    assert plain.success and coloured.success
+    # Depth alone: the knife is table.
+    assert len(plain.clusters) == 1 and plain.colour_voxels == 0 and plain.table_colour is None
+    assert list(plain.timings)[3] == "colour"
+    # With colours it is an object of its own, the box is found as before.
+    assert len(coloured.clusters) == 2
+    np.testing.assert_allclose(coloured.table_colour, TABLE_RGB, atol=1.5)
+    found = next(c for c in coloured.clusters if abs(c[:, 1].mean() + 0.2) < 0.01)
+    assert np.all(np.abs(found[:, 0] - 0.45) <= 0.1 + 0.0025)
+    assert np.all(np.abs(found[:, 1] + 0.2) <= 0.01 + 0.0025)
+    assert len(found) >= 0.8 * (0.2 / 0.005) * (0.02 / 0.005)  # most of its 5 mm voxels
+    assert coloured.colour_voxels >= len(found)
+    # The box, the largest, gains its bottom layer, which the plane cut took for table.
+    box, box_before = coloured.object_points, plain.object_points
+    assert len(box_before) < len(box) <= len(box_before) + (0.06 / 0.005 + 1) ** 2
+    assert (_rows(box_before) <= _rows(box)) and box[:, 2].min() < box_before[:, 2].min()
+    # No table voxel joins, the shadow's neither: everything kept is on the knife or the box.
+    kept = np.concatenate(coloured.clusters)
+    near_box = (np.abs(kept[:, 0] - 0.55) < 0.04) & (np.abs(kept[:, 1] - 0.05) < 0.04)
+    near_knife = (np.abs(kept[:, 0] - 0.45) < 0.11) & (np.abs(kept[:, 1] + 0.2) < 0.015)
+    assert np.all(near_box | near_knife)
+    # Packed 0x00RRGGBB (PointCloud2's rgb field) reads the same; 0 switches colour off.
+    c = colours.astype(np.uint32)
+    packed = ((c[:, 0] << 16) | (c[:, 1] << 8) | c[:, 2]).view(np.float32)
+    again = pipeline.process({BASE: points}, colours={BASE: packed})
+    assert [len(k) for k in again.clusters] == [len(k) for k in coloured.clusters]
+    off = _pipeline(colour_distance=0.0).process({BASE: points}, colours={BASE: colours})
+    assert len(off.clusters) == 1 and off.colour_voxels == 0
+
+
+def test_colours_that_do_not_fit_their_cloud_are_left_out_with_a_warning() -> None:
+    points, colours, _ = _flat_knife_scene()
+    pipeline = _pipeline()
+    short = pipeline.process({BASE: points}, colours={BASE: colours[:-1]})
+    assert short.success and short.colour_voxels == 0
+    assert any("colours for" in w and "without colours" in w for w in short.warnings)
+    for bad in (colours[:, :2], np.zeros(len(points), dtype=np.int16), "red"):
+        result = pipeline.process({BASE: points}, colours={BASE: bad})
+        assert result.success and result.colour_voxels == 0, bad
+        assert any("without colours" in w for w in result.warnings)
+
+
+def test_a_camera_without_colours_is_fused_with_coloured_ones() -> None:
+    points, colours, _ = _flat_knife_scene()
+    half = np.arange(len(points)) % 2 == 0
+    cam = CameraExtrinsics("cam", "cam_optical", T_CAM)
+    pipeline = PerceptionPipeline(PerceptionConfig(), Calibration(BASE, [cam]))
+    in_cam = (points[~half] - T_CAM[:3, 3]) @ T_CAM[:3, :3]  # the other half, camera frame
+    result = pipeline.process(
+        {BASE: points[half], "cam_optical": in_cam}, colours={BASE: colours[half]}
+    )
+    assert result.success and len(result.clusters) == 2 and result.colour_voxels > 0
+    np.testing.assert_allclose(result.table_colour, TABLE_RGB, atol=1.5)
