@@ -26,9 +26,14 @@ def run_node(factory: Callable[[], Node], name: str, *, threads: int = 1, args=N
     # rclpy's own signal handlers shut the context down the moment SIGINT or SIGTERM arrives,
     # and destroying a node's publishers after that can crash in the DDS layer (a large message
     # still going out). Here a signal ends the spin as KeyboardInterrupt instead, and the node is
-    # destroyed while its context is still valid, before rclpy shuts down.
+    # destroyed while its context is still valid, before rclpy shuts down. Both handlers are
+    # installed whatever the node inherited: a process started in the background of a
+    # non-interactive shell (or by a parent that ignored SIGINT at that moment) inherits SIGINT
+    # ignored, and Python would keep it so: then the SIGINT that launch and the supervisor stop
+    # nodes with would be lost, as rclpy's own handlers would not lose it.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     previous_sigterm = signal.signal(signal.SIGTERM, _interrupt)
+    previous_sigint = signal.signal(signal.SIGINT, _interrupt)
     node = None
     executor = None
     try:
@@ -70,10 +75,11 @@ def run_node(factory: Callable[[], Node], name: str, *, threads: int = 1, args=N
             node.destroy_node()
         rclpy.try_shutdown()
         signal.signal(signal.SIGTERM, previous_sigterm)
+        signal.signal(signal.SIGINT, previous_sigint)
 
 
 def _interrupt(signum, frame) -> None:
-    """SIGTERM ends the node as Ctrl-C does."""
+    """SIGINT and SIGTERM end the node as Ctrl-C does."""
     raise KeyboardInterrupt
 
 

@@ -18,6 +18,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import rclpy
@@ -49,8 +50,9 @@ def wait_until(predicate: Callable[[], bool], timeout_s: float = 30.0) -> bool:
 
 def stop_process_group(proc: subprocess.Popen, timeout_s: float = 30.0) -> tuple[str, bool]:
     """SIGINT ``proc``'s process group (started with ``start_new_session=True``, output piped
-    as text) and collect its output; a group still running after ``timeout_s`` is killed, so
-    that no node outlives its test on the test session's ROS domain.
+    as text) and collect its output; a group still running after ``timeout_s`` is aborted (the
+    nodes' faulthandler prints every thread's stack into the output) and killed, so that no
+    node outlives its test on the test session's ROS domain.
 
     Returns:
         ``(output, stopped)``: ``stopped`` is False when the group had to be killed.
@@ -67,9 +69,39 @@ def stop_process_group(proc: subprocess.Popen, timeout_s: float = 30.0) -> tuple
         out, _ = proc.communicate(timeout=timeout_s)
         return out or "", True
     except subprocess.TimeoutExpired:
-        signal_group(signal.SIGKILL)
-        out, _ = proc.communicate(timeout=30)
-        return out or "", False
+        # How the group's processes take signals (a SIGINT ignored or blocked, inherited from
+        # the test process, would explain a node that does not stop).
+        states = []
+        for pid in _group_pids(proc.pid):
+            try:
+                status = Path(f"/proc/{pid}/status").read_text().splitlines()
+            except OSError:
+                continue
+            sig = " ".join(line for line in status if line.startswith(("Name", "Sig")))
+            states.append(f"{pid}: {sig}")
+        # The nodes enable faulthandler: SIGABRT makes them print every thread's stack, which
+        # says where the shutdown hung; then the group is killed.
+        signal_group(signal.SIGABRT)
+        try:
+            out, _ = proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            signal_group(signal.SIGKILL)
+            out, _ = proc.communicate(timeout=30)
+        return (out or "") + "\nsignal state at the timeout:\n" + "\n".join(states), False
+
+
+def _group_pids(pgid: int) -> list[int]:
+    """The processes of process group ``pgid``."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except (OSError, IndexError):
+                continue
+            if int(fields[2]) == pgid:  # after the state and the parent: the group
+                pids.append(int(entry.name))
+    return pids
 
 
 @contextmanager

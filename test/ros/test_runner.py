@@ -89,3 +89,45 @@ def test_the_node_outlives_the_callback_in_flight():
     stopper.join()
     assert events[-1] == "destroy" and events[-2] == "end", events
     assert events.count("destroy") == 1
+
+
+def _signal_masks(pid: int) -> dict[str, int]:
+    """``SigIgn`` and ``SigCgt`` of process ``pid`` (bit ``n - 1``: signal ``n``)."""
+    with open(f"/proc/{pid}/status") as f:
+        fields = dict(line.split(":", 1) for line in f.read().splitlines() if ":" in line)
+    return {k: int(fields[k].strip(), 16) for k in ("SigIgn", "SigCgt")}
+
+
+def test_a_node_that_inherits_sigint_ignored_still_stops_on_it():
+    """A node started with SIGINT ignored (as the background of a non-interactive shell starts
+    it) stops on the SIGINT that launch and the supervisor send, as rclpy's handlers would."""
+    import signal
+    import subprocess
+    import sys
+
+    from node_rig import stop_process_group
+
+    from voxafford_ros.supervisor import executable
+
+    ignore_then_exec = (
+        "import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+        "os.execv(sys.argv[1], sys.argv[1:])"
+    )
+    argv = [executable("cloud_inspector"), "--ros-args", "-p", "topic:=/ignored/points"]
+    proc = subprocess.Popen(
+        [sys.executable, "-c", ignore_then_exec, *argv],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+    bit = 1 << (signal.SIGINT - 1)
+    taken = False
+    deadline = time.monotonic() + 60.0
+    while not taken and proc.poll() is None and time.monotonic() < deadline:
+        masks = _signal_masks(proc.pid)
+        taken = bool(masks["SigCgt"] & bit) and not masks["SigIgn"] & bit
+        time.sleep(0.1)
+    assert taken, f"run_node never took SIGINT over (exit code {proc.poll()})"
+    out, stopped = stop_process_group(proc, 30.0)
+    assert stopped and proc.returncode == 0, out
