@@ -6,7 +6,9 @@ depth cameras (368,640 points each, with range-dependent noise, 2 % dropouts as 
 pixels). Both chains start from the same camera-frame float32 arrays and end at the target
 object's points:
 
-- ours: ``PerceptionPipeline.process`` (defaults, 5 mm voxels);
+- ours: ``PerceptionPipeline.process`` (defaults, 5 mm voxels), also with each point's
+  colour as an RGB-D camera registers it (the background wood, each object its own colour),
+  which adds the search for objects lying flat on the table (``colour`` stage);
 - naive: numpy -> Open3D clouds, transform, fuse, drop non-finite, crop, 5 mm voxel grid,
   statistical outlier removal (20 neighbours, 2 sigma), RANSAC plane (1000 iterations), points
   above the plane band, DBSCAN, the cluster nearest the workspace centre. It does more work
@@ -187,6 +189,20 @@ def against_truth(points: np.ndarray, scene, cfg: PerceptionConfig) -> tuple[flo
     return precision, recall
 
 
+def scene_colours(scene, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Each camera's colours, as an RGB-D camera registers them: the background (table,
+    floor, robot) light wood, every object another colour, with 2 levels of sensor noise."""
+    palette = np.array([[60, 110, 200], [200, 60, 50], [70, 160, 80], [220, 180, 40]])
+    out = {}
+    for frame, labels in scene.labels.items():
+        rgb = np.where(
+            (labels <= 0)[:, None], [[214, 190, 157]], palette[np.abs(labels) % len(palette)]
+        ).astype(np.float64)
+        rgb += rng.normal(0.0, 2.0, rgb.shape)
+        out[frame] = np.clip(rgb, 0, 255).astype(np.uint8)
+    return out
+
+
 def stats(values: list[float]) -> tuple[float, float]:
     return float(np.median(values)), float(np.percentile(values, 95))
 
@@ -350,16 +366,21 @@ def main() -> None:
     n_points = sum(len(c) for c in scene.clouds.values())
 
     ours_t: dict[str, list[float]] = {}
+    coloured_t: dict[str, list[float]] = {}
     naive_t: dict[str, list[float]] = {}
     equal_t: dict[str, list[float]] = {}
     rng = np.random.default_rng(cfg.random_seed)
+    colours = scene_colours(scene, rng=np.random.default_rng(args.seed))
     result = pipeline.process(scene.clouds)  # warm-up (allocations, caches)
+    pipeline.process(scene.clouds, colours=colours)
     naive_points, _ = naive_open3d(scene, cfg)
     equal_points, _ = equal_open3d(scene, cfg, rng)
     for _ in range(args.repeats):
         result = pipeline.process(scene.clouds)
         for k, v in result.timings.items():
             ours_t.setdefault(k, []).append(v)
+        for k, v in pipeline.process(scene.clouds, colours=colours).timings.items():
+            coloured_t.setdefault(k, []).append(v)
         naive_points, t = naive_open3d(scene, cfg)
         for k, v in t.items():
             naive_t.setdefault(k, []).append(v)
@@ -374,7 +395,8 @@ def main() -> None:
         f"each), {args.repeats} repeats, interleaved"
     )
     print(f"{'chain':8s} {'stage':16s} {'median ms':>10s} {'p95 ms':>10s}")
-    for name, table in (("ours", ours_t), ("equal", equal_t), ("naive", naive_t)):
+    tables = (("ours", ours_t), ("colour", coloured_t), ("equal", equal_t), ("naive", naive_t))
+    for name, table in tables:
         for stage, values in table.items():
             med, p95 = stats(values)
             print(f"{name:8s} {stage:16s} {med:10.2f} {p95:10.2f}")
@@ -408,6 +430,11 @@ def main() -> None:
         f"vs ground truth {p_equal:.3f} / {r_equal:.3f}"
     )
     print(f"speedup (median): {speedup:.2f}x over naive, {speedup_equal:.2f}x over equal work")
+    colour_med, colour_stage = stats(coloured_t["total"])[0], stats(coloured_t["colour"])[0]
+    print(
+        f"with the clouds' colours (objects lying flat kept): {colour_med:.2f} ms, "
+        f"{colour_med / ours_med:.2f}x depth alone (colour stage {colour_stage:.2f} ms)"
+    )
     print(
         "equal-work Open3D / ours by stage: "
         + ", ".join(f"{k} {v:.2f}x" for k, v in stage_ratios.items())
@@ -449,6 +476,8 @@ def main() -> None:
                 "equal_open3d_ms": round(equal_med, 2),
                 "equal_open3d_p95_ms": round(equal_p95, 2),
                 "speedup_equal": round(speedup_equal, 2),
+                "coloured_ms": round(colour_med, 2),
+                "coloured_vs_depth_alone": round(colour_med / ours_med, 2),
                 "equal_stage_ratios": stage_ratios,
                 "object_iou_vs_equal": round(iou_equal, 3),
                 "equal_precision": round(p_equal, 3),

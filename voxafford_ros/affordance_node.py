@@ -437,6 +437,7 @@ class AffordanceNode(Node):
         }
         if hasattr(predictor, "llm_precision"):
             values["llm_precision"] = str(predictor.llm_precision)
+        values["llm_compile"] = str(bool(getattr(predictor, "llm_compile", False))).lower()
         message = f"{model} on {predictor.device} ({cfg.dtype})"
         statuses.append(_status(DiagnosticStatus.OK, f"{name}: model", message, values))
         if self._last_request is None:
@@ -446,6 +447,10 @@ class AffordanceNode(Node):
             level = DiagnosticStatus.OK if detection.success else DiagnosticStatus.WARN
             values = {"query": query, "success": str(detection.success).lower()}
             values.update({f"{stage}_ms": f"{ms:.2f}" for stage, ms in detection.timings.items()})
+            perception = detection.perception
+            if perception is not None and perception.table_colour is not None:
+                values["table_colour_rgb"] = " ".join(f"{c:.0f}" for c in perception.table_colour)
+                values["flat_voxels"] = str(perception.colour_voxels)
             statuses.append(_status(level, f"{name}: last request", detection.message, values))
         for status in statuses:
             status.hardware_id = name

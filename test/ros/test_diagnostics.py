@@ -98,6 +98,7 @@ def test_model_name_and_device(rig) -> None:
     values = _values(status)
     assert values["name"] == "preset tiny (random weights)"
     assert values["device"] == "cpu" and values["dtype"] == "float32"
+    assert values["llm_compile"] == "false"  # the default: no compilation before a query
     assert int(values["parameters"]) == sum(
         t.numel() for t in rig.node.detector.predictor.model.parameters()
     )
@@ -127,6 +128,7 @@ def test_last_request_stage_timings(rig) -> None:
         {k: replied[k] for k in stages}, abs=0.01
     )
     assert 0 < timings["total"] <= replied["total"] + 0.01
+    assert "flat_voxels" not in values  # the rig's clouds carry no colour
 
     bad = rig.detect("")
     assert not bad.success

@@ -243,7 +243,8 @@ TABLE_RGB, KNIFE_RGB, BOX_RGB = (191, 140, 89), (178, 178, 178), (200, 30, 30)
 def _flat_knife_scene(seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The table and box of :func:`tabletop`, and a 20 x 2 cm plate 2 mm thick lying on the
     table (a table knife: within the depth noise of the table), each in its own colour with
-    a little noise, and a shadow on the table: points ``(N, 3)``, colours ``(N, 3)`` uint8, labels (the knife is 3)."""
+    a little noise, and a shadow on the table: points ``(N, 3)``, colours ``(N, 3)`` uint8,
+    labels (the knife is 3)."""
     rng = np.random.default_rng(seed)
     points, labels = tabletop(seed)
     knife = (np.abs(points[:, 0] - 0.45) < 0.1) & (np.abs(points[:, 1] + 0.2) < 0.01)
