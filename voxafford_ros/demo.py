@@ -119,7 +119,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: {exc}", file=sys.stderr)
             return 1
         args.object = mesh["query_name"]
-    query = args.query or OBJECT_QUERIES.get(args.object, f"grasp the {args.object}")
+    default_query = f"grasp the {args.object}"
+    if mesh is not None and mesh["handle"]:
+        default_query += " by its handle"
+    query = args.query or OBJECT_QUERIES.get(args.object, default_query)
     out = Path(args.out).resolve()
     model = model_params(args.checkpoint)
     what = f"the real mesh {args.mesh}" if mesh else f"a simulated {args.object}"
@@ -129,8 +132,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  nodes: sim_node, affordance_node, grasp_node (logs in {out})")
     t_start = time.monotonic()
     try:
+        # A mesh replaces the object the simulator starts with (one of its own categories).
+        start = args.object if args.object in OBJECT_QUERIES else "mug"
         session = SimPickSession(
-            out, object=args.object, seed=args.seed, model=model, camera_scale=args.camera_scale
+            out, object=start, seed=args.seed, model=model, camera_scale=args.camera_scale
         )
     except (RuntimeError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
