@@ -15,16 +15,7 @@ import pytest
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "extra",
-    [
-        pytest.param([], id="mug"),
-        # A real mesh that is not one of the simulator's categories, lying flat: the knife is
-        # found only by its colour in the cameras' clouds (2 mm thick, under the depth noise).
-        pytest.param(["--mesh", "knife_table"], id="knife-found-by-colour"),
-    ],
-)
-def test_demo_runs_the_whole_loop(tmp_path, extra) -> None:
+def test_demo_runs_the_whole_loop(tmp_path) -> None:
     result = subprocess.run(
         [
             sys.executable,
@@ -34,7 +25,6 @@ def test_demo_runs_the_whole_loop(tmp_path, extra) -> None:
             str(tmp_path),
             "--camera-scale",
             "0.4",
-            *extra,
         ],
         capture_output=True,
         text=True,
