@@ -169,6 +169,12 @@ class StageConfig:
         description="how a cloud is cut to num_points: 'random' subsets or 'fps' "
         "(farthest-point sampling from a random first point, as the predictor samples)",
     )
+    stretch: float = param(
+        0.0,
+        description="each training cloud stretched along x, y and z by its own random factors, "
+        "log-uniform in [1/(1+stretch), 1+stretch], then centred and scaled back into the unit "
+        "sphere (proportions nobody modelled: a longer handle, a squatter body); 0: off",
+    )
     lambda_bce: float = param(2.0, description="weight of the per-point BCE")
     lambda_dice: float = param(0.5, description="weight of the dice loss")
     pos_weight: float = param(1.0, description="BCE weight of positive points (1: plain BCE)")
@@ -191,6 +197,7 @@ class StageConfig:
         check_range(owner, "unnamed_fraction", self.unnamed_fraction, 0.0, 1.0)
         check_range(owner, "told_fraction", self.told_fraction, 0.0, 1.0)
         check_range(owner, "negative_fraction", self.negative_fraction, 0.0, 1.0)
+        check_range(owner, "stretch", self.stretch, 0.0, 1.0)
         check_choice(owner, "negative_style", self.negative_style, ("same", "templates"))
         if self.injection_lr_scale < 0:
             raise ValueError(

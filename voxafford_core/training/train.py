@@ -22,6 +22,7 @@ import argparse
 import dataclasses
 import hashlib
 import json
+import math
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -101,6 +102,18 @@ def _load_module_state(
 
 def _trim(items: list, max_samples: int) -> list:
     return items[:max_samples] if max_samples else items
+
+
+def stretch_cloud(points: np.ndarray, stretch: float, generator: torch.Generator) -> np.ndarray:
+    """``points (N, 3)`` stretched along each axis by a factor log-uniform in
+    ``[1/(1+stretch), 1+stretch]``, then centred on their centroid with the largest norm 1, as
+    every cloud the model reads (``stretch`` 0: unchanged)."""
+    if stretch <= 0:
+        return points
+    span = math.log1p(stretch)
+    factors = torch.exp((torch.rand(3, generator=generator) * 2 - 1) * span)
+    stretched = torch.from_numpy(np.asarray(points, dtype=np.float32)) * factors
+    return normalize_unit_sphere(stretched[None])[0][0].numpy()
 
 
 def _stack_points(
@@ -584,7 +597,7 @@ class _StageData:
             order = torch.randperm(len(members), generator=gen)[: sc.queries_per_shape]
             chosen.extend(int(members[int(k)]) for k in order)
             rows = [self.fetch(int(members[int(k)])) for k in order]
-            clouds.append(rows[0][0])
+            clouds.append(stretch_cloud(rows[0][0], sc.stretch, gen))
             for k, r in zip(order, rows):
                 text = r[1]
                 if self.unnamed and float(torch.rand((), generator=gen)) < sc.unnamed_fraction:

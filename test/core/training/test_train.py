@@ -30,7 +30,7 @@ from voxafford_core.data.instructions import (
 )
 from voxafford_core.predictor import AffordancePredictor
 from voxafford_core.training import train as train_module
-from voxafford_core.training.config import load_config
+from voxafford_core.training.config import StageConfig, load_config
 from voxafford_core.training.data import stage2_hold_out
 from voxafford_core.training.train import (
     PART_PROMPTS_FILE,
@@ -709,3 +709,28 @@ def test_cli_two_process_ddp(mini_data, tmp_path):
     assert [r["step"] for r in records] == [1, 2]
     assert (out / "model" / "model.safetensors").is_file()
     assert '"checkpoint"' in stdout
+
+
+def test_stretch_changes_proportions_within_its_range_and_keeps_the_unit_sphere():
+    rng = np.random.default_rng(0)
+    cube = rng.uniform(-1, 1, size=(4000, 3)).astype(np.float32)
+    cube /= np.linalg.norm(cube, axis=1).max()
+    assert train_module.stretch_cloud(cube, 0.0, torch.Generator()) is cube  # off: untouched
+    gen = torch.Generator().manual_seed(3)
+    ratios = []
+    for _ in range(200):
+        out = train_module.stretch_cloud(cube, 0.25, gen)
+        assert out.shape == cube.shape and out.dtype == np.float32
+        assert np.allclose(out.mean(axis=0), 0.0, atol=1e-5)
+        assert np.isclose(np.linalg.norm(out, axis=1).max(), 1.0, atol=1e-5)
+        extent = out.max(axis=0) - out.min(axis=0)
+        ratios.append(extent[2] / extent[0])  # the cube's z/x proportion, 1 before
+    ratios = np.array(ratios)
+    # Each axis by [1/1.25, 1.25]: z/x within [0.64, 1.5625], spread over most of it.
+    assert ratios.min() >= 0.63 and ratios.max() <= 1.58, (ratios.min(), ratios.max())
+    assert ratios.min() < 0.75 and ratios.max() > 1.35
+    again = train_module.stretch_cloud(cube, 0.25, torch.Generator().manual_seed(3))
+    first = train_module.stretch_cloud(cube, 0.25, torch.Generator().manual_seed(3))
+    assert np.array_equal(again, first)  # the training run's generator decides: resumable
+    with pytest.raises(ValueError, match="stretch"):
+        StageConfig(stretch=-0.1)
