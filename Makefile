@@ -20,8 +20,11 @@ APT_PACKAGES := cmake make g++ libusb-1.0-0 python3.11-venv libegl1 libegl-mesa0
 # --- The one place that sets the ROS 2 environment of every process the project starts -------
 # (tests, nodes started by tests, the demo, benchmarks), and of a user's shell: `make setup`
 # writes the same values to .venv/setup.bash (`source .venv/setup.bash`). DDS discovery stays on
-# loopback; no network at run time (nothing may download weights or data).
+# loopback; no network at run time (nothing may download weights or data). Fast DDS reads
+# config/fastdds.xml: clouds cross processes in a shared-memory segment large enough for them,
+# UDP on loopback only.
 ROS_ENV := ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST RMW_IMPLEMENTATION=rmw_fastrtps_cpp \
+  FASTRTPS_DEFAULT_PROFILES_FILE=$(CURDIR)/config/fastdds.xml \
   HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1
 $(foreach assignment,$(ROS_ENV),$(eval export $(assignment)))
 # Logs and ROS state in build/ (setup.bash: unless the shell has its own ROS_HOME).

@@ -19,7 +19,7 @@ VENV = Path(sys.prefix)
 SETUP_BASH = VENV / "setup.bash"
 # What the Makefile exports to every process and writes to setup.bash (its ROS_ENV).
 FIXED = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION", "HF_HUB_OFFLINE")
-FIXED += ("TRANSFORMERS_OFFLINE",)
+FIXED += ("TRANSFORMERS_OFFLINE", "FASTRTPS_DEFAULT_PROFILES_FILE")
 
 
 def clean_shell(script: str, **env: str) -> subprocess.CompletedProcess:
