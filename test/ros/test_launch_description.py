@@ -180,6 +180,10 @@ def test_every_config_file_is_used() -> None:
                 path = Path(arg.resolved_default(ROOT / "config"))
                 assert path.is_file(), f"{system.name}: {arg.name} defaults to missing {path}"
                 used.add(path.name)
+    # And the Fast DDS profile that the project's ROS environment names.
+    profile = Path(os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"])
+    assert profile.parent == ROOT / "config" and profile.is_file()
+    used.add(profile.name)
     assert used == {p.name for p in (ROOT / "config").iterdir()}
 
 
