@@ -13,7 +13,8 @@ configuration is run in turn in the same session, at half (320 x 288, 1.47 MB a 
 Prints, per resolution and configuration, the clouds received of those published and the
 ratio profile / default; the last line is JSON.
 
-Run: ``make bench-dds_clouds`` or ``python bench/dds_clouds.py --rate 5 --seconds 8``.
+Run: ``make bench-dds_clouds`` (``BENCH_ARGS="--rate 2 --seconds 10"``), or
+``python bench/dds_clouds.py`` in a shell that sourced ``.venv/setup.bash``.
 """
 
 from __future__ import annotations
