@@ -448,7 +448,10 @@ class FusedDecoder(nn.Module):
     affordance tokens by 22-155 % of their norm (q/k/v 47 %, or 22 % with SmoothQuant scales
     folded into the norm; o 24 %; gate/up 54 %, 34 % smoothed; down 155 %), the activations'
     outlier channels leaving the other channels a few int8 steps. Weight-only int8 products
-    (``aten._weight_int8pack_mm``) ran no faster than float32 on an AVX2 CPU.
+    (``aten._weight_int8pack_mm``) ran no faster than float32 on an AVX2 CPU. Attention as one
+    ``F.scaled_dot_product_attention`` call (``enable_gqa``) in place of the batched products
+    and softmax gave the same states (3.7e-6 relative) in the same time (87.1 against 87.1 ms
+    for a query's LLM pass, medians of 40 alternated, 2 threads), so it is not used.
     """
 
     def __init__(
