@@ -285,8 +285,9 @@ class SimNode(Node):
     def _publish_clouds(self) -> None:
         # One camera at a time, each stamped when it was rendered and sent at once, as three
         # free-running cameras would: three back-to-back samples of several megabytes (5.9 MB
-        # at 640x576 with colour) overrun the receivers' socket buffers and best-effort samples
-        # get dropped.
+        # at 640x576 with colour). They overran Fast DDS's default 512 KiB shared-memory
+        # segment and best-effort samples were dropped; the project's profile
+        # (config/fastdds.xml) gives the segment room for all three.
         rig = self.world.cameras
         for i, name in enumerate(rig.names):
             frame = rig.render(i)
