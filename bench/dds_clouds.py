@@ -106,7 +106,7 @@ def run(env: dict[str, str], scale: float, rate: float, seconds: float) -> tuple
     except subprocess.TimeoutExpired:
         sub.kill()
         out, _ = sub.communicate()
-    received = [int(x) for x in out.strip().split(",")] if out.strip() else [0, 0, 0]
+    received = [int(x) for x in out.strip().split(",")] if out.strip() else [0] * len(TOPICS)
     return int(pub.stdout.split()[0]), received
 
 
