@@ -358,6 +358,9 @@ def _bad_value(name: str, ptype: Parameter.Type) -> ParameterValue:
         return ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=math.nan)
     if ptype == Parameter.Type.INTEGER:
         return ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=-(10**9))
+    if ptype == Parameter.Type.BOOL:
+        # No value of a bool's own type is bad: one of another type must be refused.
+        return ParameterValue(type=ParameterType.PARAMETER_STRING, string_value="sometimes")
     if ptype == Parameter.Type.DOUBLE_ARRAY:
         return ParameterValue(
             type=ParameterType.PARAMETER_DOUBLE_ARRAY, double_array_value=[math.nan]

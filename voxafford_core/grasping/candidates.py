@@ -295,6 +295,63 @@ def voxel_downsample(
     return out, votes / counts >= 0.5, out_normals
 
 
+def hand_boxes(
+    g: GripperGeometryConfig, margin: float, reach: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The open hand as boxes in the TCP frame, each inflated by ``margin`` and swept back
+    along -z by ``reach``: ``(finger_lo, finger_hi, palm_lo, palm_hi)``. The finger box is one
+    finger's in ``|x|`` and ``|y|`` (the fingers are mirror images across y = 0); the palm box
+    holds the palm and the wrist behind it."""
+    half_open = g.max_width / 2
+    finger_lo = np.array([-g.finger_width / 2 - margin, half_open - margin, g.palm_z - reach])
+    finger_hi = np.array(
+        [
+            g.finger_width / 2 + margin,
+            half_open + g.finger_thickness + margin,
+            g.finger_tip_z + margin,
+        ]
+    )
+    palm_lo = np.array(
+        [-g.palm_half_x - margin, -g.palm_half_y - margin, g.palm_z - g.palm_depth - reach]
+    )
+    palm_hi = np.array([g.palm_half_x + margin, g.palm_half_y + margin, g.palm_z + margin])
+    return finger_lo, finger_hi, palm_lo, palm_hi
+
+
+def open_hand_hits(
+    poses: np.ndarray, points: np.ndarray, gripper: GripperGeometryConfig, margin: float
+) -> np.ndarray:
+    """How many ``points (N, 3)`` lie inside the open hand at each TCP pose ``poses (P, 4, 4)``
+    (all in one frame): per pose ``(P,)``. For checking a motion of the open hand, sampled
+    densely enough that the hand moves less than ``margin`` between poses."""
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if not len(points) or not len(poses):
+        return np.zeros(len(poses), dtype=int)
+    finger_lo, finger_hi, palm_lo, palm_hi = hand_boxes(gripper, margin)
+    radius = max(
+        float(np.linalg.norm(np.maximum(np.abs(lo), np.abs(hi))))
+        for lo, hi in ((finger_lo, finger_hi), (palm_lo, palm_hi))
+    )
+    hits = np.zeros(len(poses), dtype=int)
+    centre = points.mean(axis=0)
+    spread = float(np.linalg.norm(points - centre, axis=1).max())
+    near = np.linalg.norm(poses[:, :3, 3] - centre, axis=1) <= spread + radius
+    for k in np.flatnonzero(near):
+        local = (points - poses[k, :3, 3]) @ poses[k, :3, :3]  # TCP-frame coordinates
+        ax, ay, z = np.abs(local[:, 0]), np.abs(local[:, 1]), local[:, 2]
+        in_finger = (
+            (ax <= finger_hi[0])
+            & (ay >= finger_lo[1])
+            & (ay <= finger_hi[1])
+            & (z >= finger_lo[2])
+            & (z <= finger_hi[2])
+        )
+        in_palm = (ax <= palm_hi[0]) & (ay <= palm_hi[1]) & (z >= palm_lo[2]) & (z <= palm_hi[2])
+        hits[k] = int((in_finger | in_palm).sum())
+    return hits
+
+
 def _bar_axis(
     region: np.ndarray, centre: np.ndarray, radius: float, min_linearity: float
 ) -> np.ndarray | None:
@@ -402,12 +459,7 @@ def generate_candidates(
     m = cfg.collision_margin
     reach = cfg.approach_distance
     # Hand boxes in the TCP frame, swept back along -z over the approach.
-    finger_lo = np.array([-g.finger_width / 2 - m, half_open - m, g.palm_z - reach])
-    finger_hi = np.array(
-        [g.finger_width / 2 + m, half_open + g.finger_thickness + m, g.finger_tip_z + m]
-    )
-    palm_lo = np.array([-g.palm_half_x - m, -g.palm_half_y - m, g.palm_z - g.palm_depth - reach])
-    palm_hi = np.array([g.palm_half_x + m, g.palm_half_y + m, g.palm_z + m])
+    finger_lo, finger_hi, palm_lo, palm_hi = hand_boxes(g, m, reach)
     hand_lo = np.minimum(palm_lo, [-finger_hi[0], -finger_hi[1], finger_lo[2]])
     hand_hi = np.maximum(palm_hi, finger_hi)
     found: list[GraspCandidate] = []

@@ -1,5 +1,11 @@
 """Grasp planning: candidates on the affordance region → IK → checked Ruckig trajectories.
 
+A candidate's straight approach is checked against the cloud when it is generated; the transfer
+from the arm's state to the pre-grasp is a joint-space motion whose path nobody chose, so each of
+its samples is checked too (``check_transfer``): the open hand's boxes must hold at most
+``candidates.max_collision_points`` of the object's and the obstacles' points, else the next
+finger order or candidate is tried.
+
 :meth:`GraspPlanner.plan` never raises for an ordinary failure (no grasp, IK unreachable,
 limits exceeded); it returns a :class:`GraspPlan` with ``success = False`` and a message
 that says which stage failed and why. Every trajectory in a successful plan has passed
@@ -11,6 +17,7 @@ from __future__ import annotations
 import itertools
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -19,6 +26,8 @@ from voxafford_core.grasping.candidates import (
     CandidateConfig,
     GraspCandidate,
     generate_candidates,
+    open_hand_hits,
+    voxel_downsample,
 )
 from voxafford_core.grasping.ik import IKConfig, PandaKinematics
 from voxafford_core.grasping.trajectory import (
@@ -61,6 +70,12 @@ class GraspPlannerConfig:
     )
     max_path_deviation: float = param(
         0.012, description="Largest TCP deviation from the straight approach/lift line (m)"
+    )
+    check_transfer: bool = param(
+        True,
+        description="Reject a grasp whose transfer motion to the pre-grasp would sweep the open "
+        "hand through the object's or the obstacles' points (the straight approach after it is "
+        "checked with the candidate)",
     )
     fallback_thresholds: tuple[float, ...] = param(
         (0.3,),
@@ -203,26 +218,29 @@ class GraspPlanner:
                 timings=timings,
             )
         t0 = time.perf_counter()
+        scene = self._scene_points(points, obstacles)
         last_reason = ""
-        ik_failures = limit_failures = 0
+        failures = {"ik": 0, "limits": 0, "transfer": 0}
         for cand in cands[: cfg.max_ik_candidates]:
-            attempt = self._plan_candidate(cand, current_q)
+            attempt = self._plan_candidate(cand, current_q, scene)
             if isinstance(attempt, GraspPlan):
                 timings["ik_and_trajectory"] = time.perf_counter() - t0
                 attempt.timings = timings
                 attempt.num_candidates = len(cands)
                 return attempt
             kind, last_reason = attempt
-            if kind == "limits":
-                limit_failures += 1
-            else:
-                ik_failures += 1
+            failures[kind] += 1
         timings["ik_and_trajectory"] = time.perf_counter() - t0
         tried = min(len(cands), cfg.max_ik_candidates)
-        if limit_failures and not ik_failures:
-            stage, what = "trajectory", "every trajectory was over the joint limits"
-        else:
+        if failures["ik"]:
             stage, what = "ik", "IK unreachable"
+        elif failures["limits"]:
+            stage, what = "trajectory", "every trajectory was over the joint limits"
+            if failures["transfer"]:
+                what += " or swept the hand through the cloud"
+        else:
+            stage = "transfer"
+            what = "every transfer to a pre-grasp swept the hand through the cloud"
         return GraspPlan(
             False,
             f"{what} for all {tried} grasp candidates (last: {last_reason})",
@@ -327,9 +345,10 @@ class GraspPlanner:
                 timings=timings,
             )
         t0 = time.perf_counter()
+        scene = self._scene_points(points, obstacles)
         grasps = []
         for cand in cands[: int(count)]:
-            attempt = self._plan_candidate(cand, current_q)
+            attempt = self._plan_candidate(cand, current_q, scene)
             base = dict(
                 width=float(cand.width), score=float(cand.score), quality=float(cand.quality)
             )
@@ -346,11 +365,12 @@ class GraspPlanner:
                 )
                 continue
             kind, reason = attempt
-            # A limits failure comes after IK has passed for pre-grasp, grasp and lift.
+            # A limits or transfer failure comes after IK has passed for pre-grasp, grasp and
+            # lift.
             grasps.append(
                 RankedGrasp(
                     pose=cand.pose.copy(),
-                    ik_ok=kind == "limits",
+                    ik_ok=kind in ("limits", "transfer"),
                     limits_ok=False,
                     message=reason,
                     **base,
@@ -389,13 +409,40 @@ class GraspPlanner:
             return f"lift trajectory: {check.message}"
         return lift
 
+    def _scene_points(self, points: np.ndarray, obstacles: np.ndarray | None) -> np.ndarray:
+        """What the transfer check keeps the open hand clear of: the object's and the
+        obstacles' finite points, one per candidate voxel."""
+        if not self.config.check_transfer:
+            return np.zeros((0, 3))
+        parts = [np.asarray(points, dtype=float).reshape(-1, 3)]
+        if obstacles is not None and len(obstacles):
+            parts.append(np.asarray(obstacles, dtype=float).reshape(-1, 3))
+        scene = np.concatenate(parts)
+        scene = scene[np.isfinite(scene).all(axis=1)]
+        voxel = self.config.candidates.voxel_size
+        if voxel > 0 and len(scene):
+            scene = voxel_downsample(scene, np.zeros(len(scene), bool), voxel)[0]
+        return scene
+
+    def _transfer_hits(self, transfer: JointTrajectoryData, scene: np.ndarray) -> int:
+        """The most ``scene`` points inside the open hand at any sample of ``transfer``."""
+        if not len(scene):
+            return 0
+        poses = np.stack([self.kinematics.fk(q) for q in transfer.positions])
+        cand = self.config.candidates
+        hits = open_hand_hits(poses, scene, cand.gripper, cand.collision_margin)
+        return int(hits.max())
+
     def _plan_candidate(
-        self, cand: GraspCandidate, current_q: np.ndarray
+        self, cand: GraspCandidate, current_q: np.ndarray, scene: np.ndarray | None = None
     ) -> GraspPlan | tuple[str, str]:
+        """The plan for one candidate, trying both finger orders (the one with the shorter
+        transfer wins), or ``(kind, reason)``: ``kind`` is ``ik``, ``transfer`` (the transfer
+        to the pre-grasp sweeps the hand through ``scene (M, 3)``) or ``limits``."""
         cfg = self.config
         kin = self.kinematics
-        best: tuple[float, np.ndarray, list[np.ndarray], list[np.ndarray]] | None = None
-        reason = ""
+        best: tuple[float, np.ndarray, list[np.ndarray], list[np.ndarray], Any] | None = None
+        reason = swept = ""
         for flip in (np.eye(4), _FLIP):
             grasp = cand.pose @ flip
             pre = grasp.copy()
@@ -415,16 +462,31 @@ class GraspPlanner:
                 reason = f"lift: {up}"
                 continue
             travel = float(np.abs(r_pre.q - current_q).sum())
-            if best is None or travel < best[0]:
-                best = (travel, grasp, down, up)
+            if best is not None and travel >= best[0]:
+                continue
+            transfer = None
+            if scene is not None and len(scene):
+                try:
+                    transfer = plan_segment(current_q, down[0], cfg.trajectory)
+                except TrajectoryGenerationError as exc:
+                    return "limits", str(exc)
+                hits = self._transfer_hits(transfer, scene)
+                if hits > cfg.candidates.max_collision_points:
+                    swept = (
+                        f"transfer: the open hand would sweep through {hits} cloud points on "
+                        "the way to the pre-grasp"
+                    )
+                    continue
+            best = (travel, grasp, down, up, transfer)
         if best is None:
-            return "ik", reason
-        _, grasp, down, up = best
+            return ("transfer", swept) if swept else ("ik", reason)
+        _, grasp, down, up, transfer = best
         q_pre, q_grasp, q_lift = down[0], down[-1], up[-1]
         try:
+            if transfer is None:
+                transfer = plan_segment(current_q, q_pre, cfg.trajectory)
             approach = JointTrajectoryData.concatenate(
-                [plan_segment(current_q, q_pre, cfg.trajectory)]
-                + [plan_segment(a, b, self._slow) for a, b in itertools.pairwise(down)]
+                [transfer] + [plan_segment(a, b, self._slow) for a, b in itertools.pairwise(down)]
             )
             lift_traj = plan_through(up, self._slow)
         except TrajectoryGenerationError as exc:
