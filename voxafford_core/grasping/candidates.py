@@ -7,7 +7,9 @@ along the approach, approach directions (top-down preferred, tilted and side app
 allowed) and rotations about the approach axis. Each is kept only when
 
 * the object points between the open fingers have antipodal contacts: on both jaws the
-  surface normals lie inside a friction cone about the closing axis;
+  surface normals lie inside a friction cone about the closing axis, or, where the region is a
+  bar (a handle, too thin for reliable normals: linear within ``bar_radius``, or within
+  ``long_bar_radius`` for a long handle as wide as a pan's), the jaws close across it;
 * the contact width fits the Panda's 0.08 m stroke with a margin;
 * no cloud point lies inside the fingers or the palm, swept back along the approach;
 * no part of the hand comes below the table plane plus a clearance.
@@ -133,6 +135,12 @@ class CandidateConfig:
         description="Voxel size the cloud is downsampled to before the search (m); 0 keeps all",
     )
     bar_radius: float = param(0.03, description="Neighbourhood radius of the bar (handle) test (m)")
+    long_bar_radius: float = param(
+        0.05,
+        description="A wider neighbourhood for the bar test, tried where the region is not a bar "
+        "at bar_radius: a long handle wider than a mug's (a pan's) is linear only at this scale "
+        "(m); 0 turns it off",
+    )
     min_linearity: float = param(
         0.45, description="Linearity (1 - s2/s1 of the local PCA) above which a region is a bar"
     )
@@ -172,6 +180,7 @@ class CandidateConfig:
         check_range("CandidateConfig", "voxel_size", self.voxel_size, 0.0, 0.05)
         check_range("CandidateConfig", "min_mask_fraction", self.min_mask_fraction, 0.0, 1.0)
         check_range("CandidateConfig", "max_reach_back", self.max_reach_back, -1.0, 1.0)
+        check_range("CandidateConfig", "long_bar_radius", self.long_bar_radius, 0.0, 0.5)
         for name in (
             "center_radius",
             "approach_distance",
@@ -451,7 +460,10 @@ def generate_candidates(
     for i in idx:
         near = np.linalg.norm(region - region[i], axis=1) <= cfg.center_radius
         centres.append(region[near].mean(axis=0))
-        bar_axes.append(_bar_axis(region, centres[-1], cfg.bar_radius, cfg.min_linearity))
+        bar = _bar_axis(region, centres[-1], cfg.bar_radius, cfg.min_linearity)
+        if bar is None and cfg.long_bar_radius > 0:
+            bar = _bar_axis(region, centres[-1], cfg.long_bar_radius, cfg.min_linearity)
+        bar_axes.append(bar)
 
     rots_all = approach_rotations(cfg)
     cos_cone = np.cos(np.radians(cfg.friction_cone_deg))

@@ -1,6 +1,7 @@
 """Grasp candidates: antipodal, within the stroke, collision-free, above the table."""
 
 import numpy as np
+import pytest
 from grasp_test_helpers import box_cloud
 
 from voxafford_core.grasping.candidates import CandidateConfig, generate_candidates
@@ -82,3 +83,23 @@ def test_no_grasp_touches_another_object():
 
     assert any(hits_cube(c) for c in alone)  # without it, some grasps go through the cube
     assert not any(hits_cube(c) for c in beside)  # fingers, the gap between them, palm
+
+
+def test_a_wide_flat_handle_is_a_bar_at_the_longer_radius():
+    # A pan's handle as a camera above sees it: 30 mm wide, 6 mm thick, 15 cm long, its top and
+    # the upper half of its sides only. Within bar_radius (3 cm) it is as wide as it is long.
+    pts = box_cloud([0.45, -0.015, 0.04], [0.60, 0.015, 0.046], spacing=0.005)
+    seen = pts[pts[:, 2] > 0.041]
+    mask = np.ones(len(seen), bool)
+    cands, stats = generate_candidates(seen, mask, CandidateConfig(seed=1, long_bar_radius=0.0))
+    assert not cands and stats.not_antipodal > 0
+    cands, _ = generate_candidates(seen, mask, CandidateConfig(seed=1))
+    assert len(cands) >= 10
+    for c in cands[:5]:
+        assert abs(c.pose[:3, 1] @ [1.0, 0.0, 0.0]) < 0.2  # closing across the handle
+        assert 0.025 < c.width < 0.04
+
+
+def test_bad_long_bar_radius_is_refused():
+    with pytest.raises(ValueError, match="long_bar_radius"):
+        CandidateConfig(long_bar_radius=-0.01)
