@@ -236,6 +236,14 @@ class RosArm(ArmInterface):
                     2.0,
                 )
         err = float(np.abs(self.joint_positions() - goal).max())
+        if report is not None and err > cfg.settle_tolerance_rad:
+            return ExecutionResult(
+                False,
+                f"the controller finished the trajectory but the arm stopped {err:.3f} rad from "
+                "its end (blocked by a contact?)",
+                elapsed,
+                err,
+            )
         if not done or err > cfg.settle_tolerance_rad:
             return ExecutionResult(
                 False,

@@ -503,3 +503,32 @@ def test_the_detection_obstacles_keep_the_hand_off_other_objects(rig) -> None:
     bad = plan(create_cloud(cloud_to_xyz(box_cloud()), frame_id="camera_1"))
     assert not bad.success and "obstacle cloud is in frame 'camera_1'" in bad.message
     rig.alive()
+
+
+def test_a_trajectory_the_arm_stops_short_of_is_reported_as_blocked(rig) -> None:
+    """The controller says it finished, but the joints stay where they were (the hand pressed
+    against something): the motion fails and says by how much the arm fell short, not that it
+    ran out of time."""
+    from voxafford_core.grasping.trajectory import TrajectoryConfig, plan_segment
+    from voxafford_ros.ros_arm import RosArm, RosArmConfig
+
+    config = RosArmConfig(
+        trajectory_topic="/blocked_arm/trajectory", result_topic="/blocked_arm/result"
+    )
+    arm = RosArm(rig.fuzz, config, callback_group=ReentrantCallbackGroup())
+    results = rig.fuzz.create_publisher(String, config.result_topic, 10)
+    assert arm.wait_for_state(10.0)
+    start = arm.joint_positions()
+    goal = start + np.array([0.0, 0.05, 0.0, 0.0, 0.0, 0.0, 0.0])
+    trajectory = plan_segment(start, goal, TrajectoryConfig())
+
+    def report_success() -> None:
+        time.sleep(0.5)
+        results.publish(String(data='{"success": true, "message": "executed"}'))
+
+    threading.Thread(target=report_success, daemon=True).start()
+    result = arm.execute(trajectory)
+    assert not result.success
+    assert "stopped 0.050 rad from its end" in result.message, result.message
+    assert "within" not in result.message
+    rig.alive()
