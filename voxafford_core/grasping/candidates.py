@@ -327,6 +327,28 @@ def hand_boxes(
     return finger_lo, finger_hi, palm_lo, palm_hi
 
 
+def _in_hand(
+    ax: np.ndarray,
+    ay: np.ndarray,
+    z: np.ndarray,
+    finger_lo: np.ndarray,
+    finger_hi: np.ndarray,
+    palm_lo: np.ndarray,
+    palm_hi: np.ndarray,
+) -> np.ndarray:
+    """Whether points at TCP-frame ``|x|``, ``|y|``, ``z`` lie in a finger's or the palm's box
+    (:func:`hand_boxes`)."""
+    in_finger = (
+        (ax <= finger_hi[0])
+        & (ay >= finger_lo[1])
+        & (ay <= finger_hi[1])
+        & (z >= finger_lo[2])
+        & (z <= finger_hi[2])
+    )
+    in_palm = (ax <= palm_hi[0]) & (ay <= palm_hi[1]) & (z >= palm_lo[2]) & (z <= palm_hi[2])
+    return in_finger | in_palm
+
+
 def open_hand_hits(
     poses: np.ndarray, points: np.ndarray, gripper: GripperGeometryConfig, margin: float
 ) -> np.ndarray:
@@ -349,15 +371,7 @@ def open_hand_hits(
     for k in np.flatnonzero(near):
         local = (points - poses[k, :3, 3]) @ poses[k, :3, :3]  # TCP-frame coordinates
         ax, ay, z = np.abs(local[:, 0]), np.abs(local[:, 1]), local[:, 2]
-        in_finger = (
-            (ax <= finger_hi[0])
-            & (ay >= finger_lo[1])
-            & (ay <= finger_hi[1])
-            & (z >= finger_lo[2])
-            & (z <= finger_hi[2])
-        )
-        in_palm = (ax <= palm_hi[0]) & (ay <= palm_hi[1]) & (z >= palm_lo[2]) & (z <= palm_hi[2])
-        hits[k] = int((in_finger | in_palm).sum())
+        hits[k] = int(_in_hand(ax, ay, z, finger_lo, finger_hi, palm_lo, palm_hi).sum())
     return hits
 
 
@@ -576,18 +590,8 @@ def generate_candidates(
                 continue
             rows = sel[keep_k]
             xs, zs, ay = x[rows], z[rows], np.abs(ys[keep_k])
-            ax = np.abs(xs)
-            in_finger = (
-                (ax <= finger_hi[0])
-                & (ay >= finger_lo[1])
-                & (ay <= finger_hi[1])
-                & (zs >= finger_lo[2])
-                & (zs <= finger_hi[2])
-            )
-            in_palm = (
-                (ax <= palm_hi[0]) & (ay <= palm_hi[1]) & (zs >= palm_lo[2]) & (zs <= palm_hi[2])
-            )
-            hits = (in_finger | in_palm).sum(axis=1)
+            in_hand = _in_hand(np.abs(xs), ay, zs, finger_lo, finger_hi, palm_lo, palm_hi)
+            hits = in_hand.sum(axis=1)
             free = hits <= cfg.max_collision_points
             stats.in_collision += int((~free).sum())
             if len(o_near):
