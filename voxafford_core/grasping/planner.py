@@ -17,7 +17,6 @@ from __future__ import annotations
 import itertools
 import time
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
@@ -137,8 +136,9 @@ class RankedGrasp:
     did), ``width`` the expected contact width (m), ``score`` and ``quality`` the candidate's
     ranking score and antipodal quality. ``ik_ok``: the pre-grasp, grasp and lift are reachable
     along straight lines within Franka's joint position limits. ``limits_ok``: the approach
-    from the current state and the lift pass :func:`check_limits` (False when IK failed, as
-    there was nothing to check). ``q_grasp (7,)`` is the arm at the grasp, None when IK failed.
+    from the current state and the lift pass :func:`check_limits` and the transfer to the
+    pre-grasp keeps the open hand clear of the cloud (False when IK failed, as there was
+    nothing to check). ``q_grasp (7,)`` is the arm at the grasp, None when IK failed.
     """
 
     pose: np.ndarray
@@ -441,7 +441,10 @@ class GraspPlanner:
         to the pre-grasp sweeps the hand through ``scene (M, 3)``) or ``limits``."""
         cfg = self.config
         kin = self.kinematics
-        best: tuple[float, np.ndarray, list[np.ndarray], list[np.ndarray], Any] | None = None
+        best: (
+            tuple[float, np.ndarray, list[np.ndarray], list[np.ndarray], JointTrajectoryData | None]
+            | None
+        ) = None
         reason = swept = ""
         for flip in (np.eye(4), _FLIP):
             grasp = cand.pose @ flip

@@ -12,7 +12,8 @@ float32 quality
 # Franka's joint position limits.
 bool ik_ok
 # True when the approach (from the current state) and lift trajectories pass the velocity,
-# acceleration and jerk limits; false when IK failed (nothing to check).
+# acceleration and jerk limits and the transfer to the pre-grasp keeps the open hand clear of
+# the cloud; false when IK failed (nothing to check).
 bool limits_ok
 # Arm joint positions at the grasp (rad, panda_joint1..7); empty when IK failed.
 float64[] joint_positions
