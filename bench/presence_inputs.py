@@ -1,0 +1,136 @@
+"""What the presence head's affordance classifier should read: the projected tokens or the LLM?
+
+The shipped head's P(affordance | request) is a linear classifier on the request's projected
+affordance tokens T (:class:`voxafford_core.modeling.presence.PresenceHead`). This fits the
+same classifier (:func:`voxafford_core.training.presence.fit_classifier`, the recipe's rate,
+steps and weight decays) on three inputs: T, the mean of the LLM's own ``<AFF_j>`` states,
+and the three states side by side. Each is judged two ways:
+
+- the recipe's criterion: fitted on training instructions in the templates' words, measured on
+  as many in everyday words, and the other way round (``transfer``);
+- reported only, never used to choose: OpenAD's open-set names, three instructions per
+  (category, affordance) pair of the training grammar (``open p``: the right affordance's mean
+  probability; ``top-1``; ``own``: top-1 among the object's own affordances).
+
+    PYTHONPATH=. python bench/presence_inputs.py [--checkpoint DIR] [--data data/train]
+
+Needs the training data of ``make train`` (``--data``; or ``python -m
+voxafford_core.data.generate --out data/train``). About 3 min on 2 cores with the LLM states
+cached in ``$VOXAFFORD_CACHE/token_states``. Prints a table, then as its last line one JSON
+object ``{input: {decay: {"transfer", "open_p", "open_top1", "open_own"}}}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from voxafford_core.checkpoint import load_checkpoint
+from voxafford_core.data.affordances import AFFORDANCES, CATEGORY_AFFORDANCES
+from voxafford_core.data.instructions import as_instruction, make_instruction
+from voxafford_core.predictor import DEFAULT_CHECKPOINT
+from voxafford_core.training.config import load_config
+from voxafford_core.training.presence import fit_classifier
+from voxafford_core.training.train import _StageData, cached_token_states, text_fit_instructions
+
+CONFIG = Path(__file__).resolve().parents[1] / "configs" / "small.yaml"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT))
+    parser.add_argument("--data", default="data/train", help="the training data of make train")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=7, help="seed of the open-set instructions")
+    args = parser.parse_args(argv)
+    if not Path(args.data).is_dir():
+        raise SystemExit(
+            f"no training data in {args.data}: run `make train` or `python -m "
+            f"voxafford_core.data.generate --out {args.data}` first, or give --data"
+        )
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)  # the classifiers' initial weights
+    cfg = load_config(CONFIG, [f"data_dir={args.data}"])
+    pc = cfg.presence
+    model = load_checkpoint(args.checkpoint).eval()
+    data = _StageData(cfg, 2, model.config.num_points)
+    samples = data.dataset.samples
+    points = data.draw([0], torch.Generator().manual_seed(cfg.seed))[0]
+
+    def inputs(texts: list[str]) -> dict[str, torch.Tensor]:
+        states = cached_token_states(model, points, texts, progress=False).float()  # (Q, K, H)
+        with torch.no_grad():
+            dtype = model.decoder.mask_token.weight.dtype
+            tokens = model.token_projection(states.to(dtype)).float()
+        return {
+            "tokens T": tokens.reshape(len(texts), -1),
+            "LLM states, mean": states.mean(dim=1),
+            "LLM states, side by side": states.reshape(len(texts), -1),
+        }
+
+    grammars = []
+    for k, style in enumerate(("templates", "natural")):
+        items = text_fit_instructions(
+            samples, pc.transfer_instructions, seed=cfg.seed + 1 + k, style=style
+        )
+        labels = torch.tensor([AFFORDANCES.index(a) for _, _, a in items])
+        grammars.append((inputs([t for t, _, _ in items]), labels))
+    rng = np.random.default_rng(args.seed)
+    open_items = [
+        (as_instruction(make_instruction(c, a, rng, vocabulary="open")), c, a)
+        for c, affordances in CATEGORY_AFFORDANCES.items()
+        for a in affordances
+        for _ in range(3)
+    ]
+    open_x = inputs([t for t, _, _ in open_items])
+    open_y = torch.tensor([AFFORDANCES.index(a) for _, _, a in open_items])
+    own = [[AFFORDANCES.index(a) for a in CATEGORY_AFFORDANCES[c]] for _, c, _ in open_items]
+
+    print(f"{pc.transfer_instructions} training instructions per grammar, {len(open_items)} with")
+    print("open-set names (reported only)")
+    print(f"{'input':26s} {'decay':>7s} {'transfer':>9s} {'open p':>7s} {'top-1':>6s} {'own':>6s}")
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for name in open_x:
+        x = torch.cat([grammars[0][0][name], grammars[1][0][name]])
+        y = torch.cat([grammars[0][1], grammars[1][1]])
+        everyday = torch.arange(len(y)) >= len(grammars[0][1])
+        for decay in pc.affordance_weight_decays:
+            carry = []
+            for held in (everyday, ~everyday):
+                layer = torch.nn.Linear(x.shape[1], len(AFFORDANCES))
+                _, _, report = fit_classifier(layer, x, y, held, pc, weight_decay=decay)
+                carry.append(report["held_out_accuracy"])
+            layer = torch.nn.Linear(x.shape[1], len(AFFORDANCES))
+            fifth = torch.arange(len(y)) % 5 == 0
+            mean, inv_std, _ = fit_classifier(layer, x, y, fifth, pc, weight_decay=decay)
+            with torch.no_grad():
+                p = torch.softmax(layer((open_x[name] - mean) * inv_std), dim=-1)
+            right = float(p[torch.arange(len(open_y)), open_y].mean())
+            top1 = float((p.argmax(dim=1) == open_y).float().mean())
+            own_right = float(
+                np.mean(
+                    [idx[int(p[i, idx].argmax())] == int(open_y[i]) for i, idx in enumerate(own)]
+                )
+            )
+            row = {
+                "transfer": round(float(np.mean(carry)), 3),
+                "open_p": round(right, 3),
+                "open_top1": round(top1, 3),
+                "open_own": round(own_right, 3),
+            }
+            out.setdefault(name, {})[str(decay)] = row
+            print(
+                f"{name:26s} {decay:>7g} {row['transfer']:9.3f} {row['open_p']:7.3f} "
+                f"{row['open_top1']:6.3f} {row['open_own']:6.3f}",
+                flush=True,
+            )
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
