@@ -8,16 +8,21 @@ and the three states side by side. Each is judged two ways:
 
 - the recipe's criterion: fitted on training instructions in the templates' words, measured on
   as many in everyday words, and the other way round (``transfer``);
-- reported only, never used to choose: OpenAD's open-set names, three instructions per
-  (category, affordance) pair of the training grammar (``open p``: the right affordance's mean
-  probability; ``top-1``; ``own``: top-1 among the object's own affordances).
+- on words neither the training grammar nor any held-out set uses (:data:`FRESH_WORDS`, one
+  or two per affordance, checked against the grammar with
+  :func:`~voxafford_core.data.grammar.find_in_inventory`), three instructions per (category,
+  affordance) pair in the evaluation's sentence frames (``fresh``: top-1 right): what an input
+  is chosen by, at the weight decay its own transfer picks;
+- reported only, never used to choose: OpenAD's open-set names, three instructions per pair
+  (``open p``: the right affordance's mean probability; ``top-1``; ``own``: top-1 among the
+  object's own affordances).
 
     PYTHONPATH=. python bench/presence_inputs.py [--checkpoint DIR] [--data data/train]
 
 Needs the training data of ``make train`` (``--data``; or ``python -m
 voxafford_core.data.generate --out data/train``). About 3 min on 2 cores with the LLM states
 cached in ``$VOXAFFORD_CACHE/token_states``. Prints a table, then as its last line one JSON
-object ``{input: {decay: {"transfer", "open_p", "open_top1", "open_own"}}}``.
+object ``{input: {decay: {"transfer", "fresh_top1", "open_p", "open_top1", "open_own"}}}``.
 """
 
 from __future__ import annotations
@@ -31,13 +36,37 @@ import torch
 
 from voxafford_core.checkpoint import load_checkpoint
 from voxafford_core.data.affordances import AFFORDANCES, CATEGORY_AFFORDANCES
-from voxafford_core.data.instructions import as_instruction, make_instruction
+from voxafford_core.data.instructions import (
+    TEMPLATES,
+    as_instruction,
+    make_instruction,
+    object_phrase,
+)
 from voxafford_core.predictor import DEFAULT_CHECKPOINT
 from voxafford_core.training.config import load_config
 from voxafford_core.training.presence import fit_classifier
 from voxafford_core.training.train import _StageData, cached_token_states, text_fit_instructions
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "small.yaml"
+
+#: Verb phrases per affordance that no training instruction, OpenAD open-set name or held-out
+#: phrasing contains (``fresh_affordance_words.json``; ``test/core/data/test_grammar.py`` keeps
+#: it so).
+FRESH_WORDS: dict[str, tuple[str, ...]] = {
+    k: tuple(v)
+    for k, v in json.loads((Path(__file__).with_name("fresh_affordance_words.json")).read_text())[
+        "words"
+    ].items()
+}
+
+
+def fresh_instruction(category: str, affordance: str, rng: np.random.Generator) -> str:
+    """An instruction for the pair in one of the evaluation's sentence frames, with a word of
+    :data:`FRESH_WORDS` for the affordance."""
+    words = FRESH_WORDS[affordance]
+    frame = TEMPLATES[int(rng.integers(len(TEMPLATES)))]
+    word = words[int(rng.integers(len(words)))]
+    return as_instruction(frame.format(affordance=word, object=object_phrase(category), part=None))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -86,13 +115,26 @@ def main(argv: list[str] | None = None) -> int:
         for a in affordances
         for _ in range(3)
     ]
+    fresh_items = [
+        (fresh_instruction(c, a, rng), c, a)
+        for c, affordances in CATEGORY_AFFORDANCES.items()
+        for a in affordances
+        for _ in range(3)
+    ]
+    fresh_x = inputs([t for t, _, _ in fresh_items])
+    fresh_y = torch.tensor([AFFORDANCES.index(a) for _, _, a in fresh_items])
     open_x = inputs([t for t, _, _ in open_items])
     open_y = torch.tensor([AFFORDANCES.index(a) for _, _, a in open_items])
     own = [[AFFORDANCES.index(a) for a in CATEGORY_AFFORDANCES[c]] for _, c, _ in open_items]
 
-    print(f"{pc.transfer_instructions} training instructions per grammar, {len(open_items)} with")
-    print("open-set names (reported only)")
-    print(f"{'input':26s} {'decay':>7s} {'transfer':>9s} {'open p':>7s} {'top-1':>6s} {'own':>6s}")
+    print(
+        f"{pc.transfer_instructions} training instructions per grammar, {len(fresh_items)} with "
+        f"fresh words, {len(open_items)} with open-set names (reported only)"
+    )
+    print(
+        f"{'input':26s} {'decay':>7s} {'transfer':>9s} {'fresh':>6s} {'open p':>7s} {'top-1':>6s} "
+        f"{'own':>6s}"
+    )
     out: dict[str, dict[str, dict[str, float]]] = {}
     for name in open_x:
         x = torch.cat([grammars[0][0][name], grammars[1][0][name]])
@@ -109,6 +151,8 @@ def main(argv: list[str] | None = None) -> int:
             mean, inv_std, _ = fit_classifier(layer, x, y, fifth, pc, weight_decay=decay)
             with torch.no_grad():
                 p = torch.softmax(layer((open_x[name] - mean) * inv_std), dim=-1)
+                fresh = layer((fresh_x[name] - mean) * inv_std).argmax(dim=1)
+            fresh_top1 = float((fresh == fresh_y).float().mean())
             right = float(p[torch.arange(len(open_y)), open_y].mean())
             top1 = float((p.argmax(dim=1) == open_y).float().mean())
             own_right = float(
@@ -118,13 +162,15 @@ def main(argv: list[str] | None = None) -> int:
             )
             row = {
                 "transfer": round(float(np.mean(carry)), 3),
+                "fresh_top1": round(fresh_top1, 3),
                 "open_p": round(right, 3),
                 "open_top1": round(top1, 3),
                 "open_own": round(own_right, 3),
             }
             out.setdefault(name, {})[str(decay)] = row
             print(
-                f"{name:26s} {decay:>7g} {row['transfer']:9.3f} {row['open_p']:7.3f} "
+                f"{name:26s} {decay:>7g} {row['transfer']:9.3f} {row['fresh_top1']:6.3f} "
+                f"{row['open_p']:7.3f} "
                 f"{row['open_top1']:6.3f} {row['open_own']:6.3f}",
                 flush=True,
             )

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from voxafford_core.data import grammar
-from voxafford_core.data.affordances import CATEGORY_AFFORDANCES, OPENAD_OPEN_NAMES
+from voxafford_core.data.affordances import AFFORDANCES, CATEGORY_AFFORDANCES, OPENAD_OPEN_NAMES
 from voxafford_core.data.grammar import (
     Template,
     contains_open_name,
@@ -233,6 +233,23 @@ def test_no_training_phrase_contains_a_pick_benchmark_query(table) -> None:
     )
     assert len(asked) >= 50
     assert find_in_inventory(asked, table) == {}
+
+
+def test_the_fresh_affordance_words_are_in_no_training_phrase_nor_held_out_set(
+    table, heldout_texts
+) -> None:
+    """bench/presence_inputs.py chooses the presence head's input by how it carries to these
+    words, so no training instruction, OpenAD open-set name or held-out phrasing may use them."""
+    spec = json.loads(
+        (Path(__file__).parents[3] / "bench" / "fresh_affordance_words.json").read_text()
+    )
+    assert set(spec["words"]) == set(AFFORDANCES)
+    words = sorted({w for ws in spec["words"].values() for w in ws})
+    assert len(words) >= 25
+    assert find_in_inventory(words, table) == {}
+    assert [w for w in words if contains_open_name(w)] == []
+    pattern = re.compile(r"\b(" + "|".join(re.escape(w) for w in words) + r")\b")
+    assert [t for t in heldout_texts if pattern.search(normalize(t))] == []
 
 
 def test_mixed_style_draws_templates_and_natural_requests_at_even_odds() -> None:
