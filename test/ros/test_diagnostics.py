@@ -152,7 +152,9 @@ def test_a_stopped_camera_is_reported_stale(rig) -> None:
 
         status = _statuses(_next(rig, stale))[name]
         values = _values(status)
-        assert values["stale"] == "true" and float(values["age_s"]) > 1.0
+        # Stale: older than max_cloud_age_s (1 s). The age is reported to the millisecond, so a
+        # cloud just past the limit reads 1.000.
+        assert values["stale"] == "true" and float(values["age_s"]) >= 1.0
         assert "stale" in status.message
         # The cameras still publishing are OK beside it (on a loaded machine one of their clouds
         # may be late for a report or two: wait for a report of the stopped camera that shows
