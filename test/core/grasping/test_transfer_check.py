@@ -41,6 +41,13 @@ def test_open_hand_hits_counts_the_fingers_and_the_palm_not_the_gap():
     assert open_hand_hits(pose[None], np.zeros((0, 3)), G, 0.003).tolist() == [0]
 
 
+def _transfer(plan) -> np.ndarray:
+    """The approach's samples up to the pre-grasp."""
+    positions = plan.approach.positions
+    end = int(np.flatnonzero(np.abs(positions - plan.q_pregrasp).max(axis=1) < 1e-9)[0])
+    return positions[: end + 1]
+
+
 @pytest.fixture(scope="module")
 def blocked():
     """A bar, the plan made without the check, and two clusters of points where that plan's
@@ -51,26 +58,18 @@ def blocked():
     unchecked = GraspPlanner(GraspPlannerConfig(check_transfer=False))
     plan = unchecked.plan(bar, mask, READY)
     assert plan.success, plan.message
-    positions = plan.approach.positions
-    end = int(np.flatnonzero(np.abs(positions - plan.q_pregrasp).max(axis=1) < 1e-9)[0])
-    there = unchecked.kinematics.fk(positions[int(0.6 * end)])
+    transfer = _transfer(plan)
+    there = unchecked.kinematics.fk(transfer[int(0.6 * (len(transfer) - 1))])
     rng = np.random.default_rng(0)
     walls = []
     for side in (-1.0, 1.0):
         finger = [0.0, side * (G.max_width / 2 + G.finger_thickness / 2), G.finger_tip_z - 0.01]
         walls.append(_at(there, finger + rng.uniform(-0.003, 0.003, size=(12, 3))))
-    return bar, mask, plan, walls, end
-
-
-def _transfer(plan) -> np.ndarray:
-    """The approach's samples up to the pre-grasp."""
-    positions = plan.approach.positions
-    end = int(np.flatnonzero(np.abs(positions - plan.q_pregrasp).max(axis=1) < 1e-9)[0])
-    return positions[: end + 1]
+    return bar, mask, plan, walls
 
 
 def test_a_transfer_through_observed_points_is_passed_over(blocked):
-    bar, mask, unchecked_plan, (wall, _), _ = blocked
+    bar, mask, unchecked_plan, (wall, _) = blocked
     checked = GraspPlanner(GraspPlannerConfig())
     kin = checked.kinematics
     # Without the check the points change nothing: no grasp's swept approach reaches them.
@@ -87,7 +86,7 @@ def test_a_transfer_through_observed_points_is_passed_over(blocked):
 
 
 def test_every_transfer_blocked_is_a_clear_transfer_failure(blocked):
-    bar, mask, unchecked_plan, (_, wall), _ = blocked
+    bar, mask, unchecked_plan, (_, wall) = blocked
     planner = GraspPlanner(GraspPlannerConfig())
     plan = planner.plan(bar, mask, READY, wall)
     assert not plan.success and plan.stage == "transfer"
