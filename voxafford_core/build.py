@@ -255,7 +255,8 @@ def _build(config: VoxAffordConfig) -> VoxAfford:
                 categories=tuple(config.presence_categories),
                 affordances=len(AFFORDANCES),
                 point_dim=d,
-                token_dim=config.num_aff_tokens * d,
+                token_dim=config.num_aff_tokens
+                * (hidden if config.presence_input == "llm_states" else d),
             )
             if config.presence_categories
             else None

@@ -120,7 +120,8 @@ class AffordancePredictor:
         self._llm_modules: list[dict] = []  # the LLM side's non-empty parameter/buffer tables
         self._fused: FusedDecoder | None = None
         self._shared_prefix: list[tuple[torch.Tensor, torch.Tensor]] | None = None
-        self._token_cache: OrderedDict[str, torch.Tensor] = OrderedDict()
+        # Per instruction: its tokens T (K, D) and the LLM states they come from (K, H).
+        self._token_cache: OrderedDict[str, tuple[torch.Tensor, torch.Tensor]] = OrderedDict()
 
     # ----------------------------------------------------------------------------- constructors
     @classmethod
@@ -336,20 +337,27 @@ class AffordancePredictor:
                 self._shared_prefix = self.model.language_model.cache_prefix(prefix)
         return self._shared_prefix
 
-    def _run_llm(self, scene: SceneEncoding, instructions: list[str]) -> torch.Tensor:
-        """One LLM pass: the affordance tokens T ``(Q, K, D)`` of ``instructions`` over
-        ``scene`` (whose ``prefix_cache`` is set)."""
+    def _run_llm(
+        self, scene: SceneEncoding, instructions: list[str]
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One LLM pass over ``scene`` (whose ``prefix_cache`` is set): the affordance tokens T
+        ``(Q, K, D)`` of ``instructions`` and the LLM's states ``(Q, K, H)`` they come from."""
+        dtype = self.model.decoder.mask_token.weight.dtype
         if self._fused is None:
-            return self.model.instruction_tokens(scene, instructions)
-        lm = self.model.language_model
-        suffix = lm.suffix_batch(instructions, truncate_after_aff=True, device=self.device)
-        # Only the affordance tokens' states are read: the last layer runs for them alone.
-        states, _ = self._fused(
-            lm.embed(suffix.ids).float(), scene.prefix_cache, keep=suffix.aff_positions
-        )
-        return self.model.token_projection(states.to(self.model.decoder.mask_token.weight.dtype))
+            states = self.model.instruction_states(scene, instructions)
+        else:
+            lm = self.model.language_model
+            suffix = lm.suffix_batch(instructions, truncate_after_aff=True, device=self.device)
+            # Only the affordance tokens' states are read: the last layer runs for them alone.
+            states, _ = self._fused(
+                lm.embed(suffix.ids).float(), scene.prefix_cache, keep=suffix.aff_positions
+            )
+        states = states.to(dtype)
+        return self.model.token_projection(states), states
 
-    def _tokens(self, scene: SceneEncoding, instructions: list[str]) -> torch.Tensor:
+    def _tokens(
+        self, scene: SceneEncoding, instructions: list[str]
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`_run_llm` through the per-instruction cache where tokens do not depend on
         the scene: only the instructions not seen recently go through the LLM, in one batch."""
         if self.model.tokens_depend_on_scene or self.token_cache_size == 0:
@@ -357,15 +365,22 @@ class AffordancePredictor:
         cache = self._token_cache
         missing = list(dict.fromkeys(t for t in instructions if t not in cache))
         if missing:
-            for text, row in zip(missing, self._run_llm(scene, missing)):
-                cache[text] = row
+            tokens, states = self._run_llm(scene, missing)
+            for text, t, h in zip(missing, tokens, states):
+                cache[text] = (t, h)
         rows = []
         for text in instructions:
             cache.move_to_end(text)
             rows.append(cache[text])
         while len(cache) > self.token_cache_size:
             cache.popitem(last=False)
-        return torch.stack(rows)
+        return torch.stack([t for t, _ in rows]), torch.stack([h for _, h in rows])
+
+    def _request_features(self, tokens: torch.Tensor, states: torch.Tensor) -> torch.Tensor:
+        """What the presence head's affordance classifier reads of the requests ``(Q, F)``:
+        their tokens T or their LLM states side by side (``config.presence_input``)."""
+        source = states if self.model.config.presence_input == "llm_states" else tokens
+        return PresenceHead.token_features(source)
 
     def _resample(self, pts: torch.Tensor, k: int = 0, count: int = 1) -> torch.Tensor:
         """Sampling ``k`` of ``count``: FPS from the point ``k / count`` of the way through."""
@@ -447,13 +462,13 @@ class AffordancePredictor:
             for scene, back_index in self._scenes:
                 # Without scene tokens in the LLM, one LLM pass serves every sampling.
                 if tokens is None or self.model.tokens_depend_on_scene:
-                    tokens = self._tokens(scene, instructions)
+                    tokens, states = self._tokens(scene, instructions)
                 logits, _ = self.model.decode_tokens(scene, tokens)
                 scores = torch.sigmoid(logits.float())[:, back_index]
                 total = scores if total is None else total + scores
             if return_presence and self._category_probs is not None:
                 head = self.model.presence
-                p = head(self._category_probs, head.token_features(tokens))
+                p = head(self._category_probs, self._request_features(tokens, states))
                 presence = p.cpu().numpy().astype(np.float32)
         out = (total / len(self._scenes)).cpu().numpy().astype(np.float32)
         out = out[0] if single else out
@@ -465,7 +480,8 @@ class AffordancePredictor:
 
     def presence_inputs(self, text: str | Sequence[str]) -> tuple[torch.Tensor, torch.Tensor]:
         """The presence head's inputs for the current scene: the shape features ``(S, F)``, one
-        row per sampling, and the requests' token features ``(Q, K D)``, what
+        row per sampling, and what its affordance classifier reads of the requests ``(Q, F)``
+        (their tokens T or LLM states side by side, ``config.presence_input``), what
         :mod:`voxafford_core.training.presence` fits the head on."""
         if not self._scenes:
             raise ValueError("no scene set; call set_scene(points) before presence_inputs()")
@@ -476,14 +492,13 @@ class AffordancePredictor:
                 for scene, _ in self._scenes:
                     self._attach_prefix(scene)
             scene = self._scenes[0][0]
-            tokens = self._tokens(scene, instructions) if instructions else None
             shape = torch.cat(
                 [PresenceHead.shape_features(sc.features) for sc, _ in self._scenes]
             ).clone()
-        token_features = (
-            PresenceHead.token_features(tokens).clone() if tokens is not None else torch.empty(0)
-        )
-        return shape, token_features
+            if not instructions:
+                return shape, torch.empty(0)
+            request = self._request_features(*self._tokens(scene, instructions)).clone()
+        return shape, request
 
 
 def _keep_compiled_kernels() -> None:

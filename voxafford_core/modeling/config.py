@@ -248,6 +248,9 @@ class DecoderConfig:
 
 
 LLM_INPUTS = ("point", "voxel", "both", "none")
+#: What the presence head's affordance classifier can read of a request
+#: (:attr:`VoxAffordConfig.presence_input`).
+PRESENCE_INPUTS = ("tokens", "llm_states")
 
 
 @dataclass
@@ -324,9 +327,16 @@ class VoxAffordConfig:
         "a request at all (empty: no head; fitted after stage 2 by "
         "voxafford_core.training.presence)",
     )
+    presence_input: str = param(
+        "tokens",
+        description="what the presence head's affordance classifier reads of a request: "
+        "'tokens', the projected affordance tokens T (K x decoder.dim), or 'llm_states', the "
+        "LLM's own <AFF_j> hidden states side by side (K x the LLM's hidden size)",
+    )
 
     def __post_init__(self) -> None:
         check_positive("VoxAffordConfig", "num_points", self.num_points)
+        check_choice("VoxAffordConfig", "presence_input", self.presence_input, PRESENCE_INPUTS)
         if self.point_encoder.group_size > self.num_points:
             raise ValueError(
                 f"PointEncoderConfig.group_size ({self.point_encoder.group_size}) must be <= "

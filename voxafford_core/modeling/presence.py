@@ -11,7 +11,8 @@ with the other:
 
 ``P(c | shape)``: a linear classifier over the training categories on the point backbone's
 features of the scene (mean and max over points; the query plays no part); ``P(a | request)``:
-a linear classifier over the 18 affordances on the request's affordance tokens T (the shape
+a linear classifier over the 18 affordances on the request's affordance tokens T, or on the
+LLM's ``<AFF_j>`` states they are projected from (``VoxAffordConfig.presence_input``; the shape
 plays no part: the shipped LLM reads the instruction only); ``carried``: which affordances the
 training data gives each category. Fitted on the frozen model after stage 2
 (:mod:`voxafford_core.training.presence`), it changes no mask.
@@ -24,7 +25,8 @@ from torch import nn
 
 
 class PresenceHead(nn.Module):
-    """``PresenceHead(categories, affordances=18, point_dim=D, token_dim=K*D)``.
+    """``PresenceHead(categories, affordances=18, point_dim=D, token_dim=K*D)`` (``K*H`` for
+    a head that reads the LLM's states).
 
     ``categories``: the names the category classifier tells apart, in order
     (:attr:`categories`). Inputs are standardised with the statistics of the features the head
@@ -55,7 +57,7 @@ class PresenceHead(nn.Module):
 
     @staticmethod
     def token_features(tokens: torch.Tensor) -> torch.Tensor:
-        """``(Q, K D)``: the affordance tokens ``(Q, K, D)`` side by side."""
+        """``(Q, K D)``: the affordance tokens (or LLM states) ``(Q, K, D)`` side by side."""
         return tokens.float().reshape(tokens.shape[0], -1)
 
     def category_logits(self, shape_features: torch.Tensor) -> torch.Tensor:

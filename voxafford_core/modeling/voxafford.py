@@ -333,15 +333,18 @@ class VoxAfford(nn.Module):
         self, scene: SceneEncoding, suffix: SuffixBatch
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """LLM hidden states of the suffix ``(B, L, H)`` and the tokens T ``(B, K, D)``."""
-        if scene.prefix_cache is not None:
-            hidden = self.language_model.forward_cached(scene.prefix_cache, suffix)
-        else:
-            prefix = scene.prefix
-            if prefix.shape[0] != suffix.ids.shape[0]:
-                prefix = prefix.expand(suffix.ids.shape[0], -1, -1)
-            hidden = self.language_model.forward_full(prefix, suffix)
+        hidden = self._suffix_hidden(scene, suffix)
         states = self.language_model.gather_aff(hidden, suffix.aff_positions)
         return hidden, self.token_projection(states)
+
+    def _suffix_hidden(self, scene: SceneEncoding, suffix: SuffixBatch) -> torch.Tensor:
+        """The LLM's hidden states of the suffix ``(B, L, H)`` after the scene's prefix."""
+        if scene.prefix_cache is not None:
+            return self.language_model.forward_cached(scene.prefix_cache, suffix)
+        prefix = scene.prefix
+        if prefix.shape[0] != suffix.ids.shape[0]:
+            prefix = prefix.expand(suffix.ids.shape[0], -1, -1)
+        return self.language_model.forward_full(prefix, suffix)
 
     def decode_tokens(
         self, scene: SceneEncoding, tokens: torch.Tensor
@@ -382,10 +385,17 @@ class VoxAfford(nn.Module):
 
     def instruction_tokens(self, scene: SceneEncoding, instructions: Sequence[str]) -> torch.Tensor:
         """The affordance tokens T ``(Q, K, D)`` of ``instructions`` over ``scene``."""
+        return self.token_projection(self.instruction_states(scene, instructions))
+
+    def instruction_states(self, scene: SceneEncoding, instructions: Sequence[str]) -> torch.Tensor:
+        """The LLM's hidden states at the affordance tokens ``(Q, K, H)`` of ``instructions``
+        over ``scene`` (what :attr:`token_projection` turns into T)."""
         suffix = self.language_model.suffix_batch(
             list(instructions), None, truncate_after_aff=True, device=scene.features.device
         )
-        return self.affordance_tokens(scene, suffix)[1]
+        return self.language_model.gather_aff(
+            self._suffix_hidden(scene, suffix), suffix.aff_positions
+        )
 
     def decode(
         self,

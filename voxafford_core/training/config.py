@@ -13,7 +13,7 @@ from typing import Any
 
 from voxafford_core.config import check_choice, check_positive, check_range, from_dict, param
 from voxafford_core.data.instructions import INSTRUCTION_STYLES
-from voxafford_core.modeling.config import LLM_INPUTS, FusionConfig
+from voxafford_core.modeling.config import LLM_INPUTS, PRESENCE_INPUTS, FusionConfig
 
 # How a training cloud is cut to the model's point count (StageConfig.sampling).
 SAMPLINGS = ("random", "fps")
@@ -227,7 +227,15 @@ def _stage2_default() -> StageConfig:
 class PresenceConfig:
     """The presence head, fitted on the frozen stage-2 model
     (:mod:`voxafford_core.training.presence`): a category classifier on the training clouds'
-    point features and an affordance classifier on training instructions' affordance tokens."""
+    point features and an affordance classifier on what the model makes of training
+    instructions (``affordance_input``)."""
+
+    affordance_input: str = param(
+        "tokens",
+        description="what the affordance classifier reads of a request: 'tokens', the "
+        "projected affordance tokens T, or 'llm_states', the LLM's <AFF_j> hidden states side "
+        "by side (before the projection that stage 2 fits to the masks)",
+    )
 
     instructions: int = param(
         8000,
@@ -249,6 +257,7 @@ class PresenceConfig:
 
     def __post_init__(self) -> None:
         owner = "PresenceConfig"
+        check_choice(owner, "affordance_input", self.affordance_input, PRESENCE_INPUTS)
         for name in ("instructions", "steps", "lr", "transfer_instructions"):
             check_positive(owner, name, getattr(self, name))
         if self.weight_decay < 0:

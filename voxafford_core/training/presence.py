@@ -9,7 +9,8 @@ are unchanged):
 
 - the category classifier, on the point backbone's features of every training cloud (stage
   2's shapes and views), labelled with its category;
-- the affordance classifier, on the affordance tokens T of ``presence.instructions`` training
+- the affordance classifier, on the affordance tokens T (or, with ``presence.affordance_input:
+  llm_states``, on the LLM's states they are projected from) of ``presence.instructions`` training
   instructions (:func:`train.text_fit_instructions`, stage 2's style; the same draw as the
   text fit when the counts agree, so its cached LLM states serve), labelled with the
   affordance each asks for, at the weight decay that carries best from the templates' words
@@ -97,11 +98,13 @@ def _fit(cfg: TrainConfig, checkpoint, output, *, progress: bool) -> Path:
     samples = data.dataset.samples
     categories = tuple(sorted({s.category for s in samples}))
     d = model.config.decoder.dim
+    reads_states = pc.affordance_input == "llm_states"
+    request_dim = model.language_model.hidden_size if reads_states else d
     head = PresenceHead(
         categories=categories,
         affordances=len(AFFORDANCES),
         point_dim=d,
-        token_dim=model.config.num_aff_tokens * d,
+        token_dim=model.config.num_aff_tokens * request_dim,
     )
     for s in samples:
         head.carried[categories.index(s.category), AFFORDANCES.index(s.affordance)] = 1.0
@@ -129,10 +132,12 @@ def _fit(cfg: TrainConfig, checkpoint, output, *, progress: bool) -> Path:
 
     def token_features_of(items) -> tuple[torch.Tensor, torch.Tensor]:
         states = cached_token_states(model, pts, [t for t, _, _ in items], progress=progress)
-        with torch.no_grad():
-            tokens = model.token_projection(states.to(model.decoder.mask_token.weight.dtype))
+        states = states.to(model.decoder.mask_token.weight.dtype)
+        if not reads_states:
+            with torch.no_grad():
+                states = model.token_projection(states)
         labels = torch.tensor([AFFORDANCES.index(a) for _, _, a in items])
-        return PresenceHead.token_features(tokens), labels
+        return PresenceHead.token_features(states), labels
 
     decay, transfer = choose_affordance_decay(cfg, samples, token_features_of)
     items = text_fit_instructions(
@@ -151,6 +156,7 @@ def _fit(cfg: TrainConfig, checkpoint, output, *, progress: bool) -> Path:
 
     model.presence = head.eval()
     model.config.presence_categories = categories
+    model.config.presence_input = pc.affordance_input
     output = Path(output)
     path = save_checkpoint(model.eval(), output / "model")
     report = {

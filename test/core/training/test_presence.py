@@ -108,6 +108,43 @@ def test_presence_is_the_category_and_affordance_probabilities_through_the_table
         assert float(head(certain_mug, tokens[:1])) == pytest.approx(0.0)
 
 
+def test_a_head_that_reads_the_llm_states_gets_them_and_keeps_them_in_its_checkpoint(tmp_path):
+    pred = AffordancePredictor.from_preset("tiny", seed=0, llm_precision="float32")
+    model = pred.model
+    hidden, k = model.language_model.hidden_size, model.config.num_aff_tokens
+    assert hidden != model.config.decoder.dim  # the two inputs cannot be mistaken for each other
+    torch.manual_seed(0)
+    head = PresenceHead(
+        categories=CATEGORIES,
+        affordances=len(AFFORDANCES),
+        point_dim=model.config.decoder.dim,
+        token_dim=k * hidden,
+    )
+    with torch.no_grad():
+        head.carried[2, AFFORDANCES.index("grasp")] = 1.0
+        head.carried[1, AFFORDANCES.index("cut")] = 1.0
+        head.affordance.weight.mul_(30.0)
+    model.presence = head.eval()
+    model.config.presence_categories = CATEGORIES
+    model.config.presence_input = "llm_states"
+    pts = _cloud(seed=2)
+    pred.set_scene(pts)
+    _, p = pred.query(TEXTS, return_presence=True)
+    # By hand, from the LLM's states of the instructions as the predictor words them.
+    scene = pred._scenes[0][0]
+    with torch.no_grad():
+        states = model.instruction_states(scene, pred._instructions(TEXTS, None))
+        pc = head.category_probs(pred.presence_inputs([])[0])[0]
+        expected = head(pc, states.reshape(len(TEXTS), -1)).numpy()
+    np.testing.assert_allclose(p, expected, rtol=1e-4, atol=1e-6)
+    assert pred.presence_inputs(TEXTS)[1].shape == (3, k * hidden)
+    save_checkpoint(model, tmp_path)
+    loaded = AffordancePredictor.from_checkpoint(tmp_path, llm_precision="float32")
+    assert loaded.model.config.presence_input == "llm_states"
+    loaded.set_scene(pts)
+    np.testing.assert_allclose(loaded.query(TEXTS, return_presence=True)[1], p, rtol=1e-6)
+
+
 def test_a_model_without_a_head_answers_none():
     pred = AffordancePredictor.from_preset("tiny", seed=0)
     assert not pred.has_presence
@@ -154,9 +191,16 @@ def test_presence_config_rejects_bad_values():
         PresenceConfig(weight_decay=-1.0)
     with pytest.raises(ValueError, match="affordance_weight_decays"):
         PresenceConfig(affordance_weight_decays=())
+    with pytest.raises(ValueError, match="affordance_input"):
+        PresenceConfig(affordance_input="states")
+    from voxafford_core.modeling.config import VoxAffordConfig
+
+    with pytest.raises(ValueError, match="presence_input"):
+        VoxAffordConfig(presence_input="T")
 
 
-def test_the_fit_runs_on_training_data_and_ships_a_head(mini_data, tmp_path):
+@pytest.mark.parametrize("request_input", ["tokens", "llm_states"])
+def test_the_fit_runs_on_training_data_and_ships_a_head(mini_data, tmp_path, request_input):
     from voxafford_core.training.train import _StageData
 
     cfg = load_config(
@@ -168,6 +212,7 @@ def test_the_fit_runs_on_training_data_and_ships_a_head(mini_data, tmp_path):
             "presence.instructions=200",
             "presence.transfer_instructions=60",
             "presence.affordance_weight_decays=[0.001,1.0]",
+            f"presence.affordance_input={request_input}",
             "hold_out_ood=true",
         ],
     )
@@ -194,6 +239,12 @@ def test_the_fit_runs_on_training_data_and_ships_a_head(mini_data, tmp_path):
     loaded = AffordancePredictor.from_checkpoint(path)
     head = loaded.model.presence
     assert loaded.has_presence and head.categories == tuple(report["categories"])
+    # The classifier reads what it was fitted on, and the checkpoint says which.
+    model = loaded.model
+    width = model.language_model.hidden_size if request_input == "llm_states" else 0
+    width = width or model.config.decoder.dim
+    assert head.affordance.in_features == model.config.num_aff_tokens * width
+    assert model.config.presence_input == request_input
     for c, a in carried:
         assert head.carried[head.categories.index(c), AFFORDANCES.index(a)] == 1.0
     assert int(head.carried.sum()) == len(carried)
