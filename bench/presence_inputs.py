@@ -17,11 +17,12 @@ and the three states side by side. Each is judged two ways:
   (``open p``: the right affordance's mean probability; ``top-1``; ``own``: top-1 among the
   object's own affordances).
 
-    PYTHONPATH=. python bench/presence_inputs.py [--checkpoint DIR] [--data data/train]
+    make bench-presence_inputs [BENCH_ARGS="--checkpoint DIR --data DIR"]
 
-Needs the training data of ``make train`` (``--data``; or ``python -m
-voxafford_core.data.generate --out data/train``). About 3 min on 2 cores with the LLM states
-cached in ``$VOXAFFORD_CACHE/token_states``. Prints a table, then as its last line one JSON
+Needs the training data of ``make train`` (``runs/reproduce/data/train``, or ``--data`` where
+``python -m voxafford_core.data.generate`` wrote it with the seed and counts ``make train``
+uses). About 3 min on 2 cores with the LLM states cached in ``$VOXAFFORD_CACHE/token_states``
+(``~/.cache/voxafford`` unless set). Prints a table, then as its last line one JSON
 object ``{input: {decay: {"transfer", "fresh_top1", "open_p", "open_top1", "open_own"}}}``.
 """
 
@@ -72,7 +73,11 @@ def fresh_instruction(category: str, affordance: str, rng: np.random.Generator) 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT))
-    parser.add_argument("--data", default="data/train", help="the training data of make train")
+    parser.add_argument(
+        "--data",
+        default="runs/reproduce/data/train",
+        help="the training data (default: where make train writes it)",
+    )
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seed", type=int, default=7, help="seed of the open-set instructions")
     args = parser.parse_args(argv)

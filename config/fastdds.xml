@@ -6,8 +6,9 @@
   Point clouds cross processes through shared memory. Fast DDS's default shared-memory segment
   is 512 KiB per process; a camera's cloud is 1.5 MB at half resolution and 5.9 MB at 640 x 576
   (16 bytes a point), so a burst of three overwrote the older clouds' fragments before they were
-  read, and best-effort clouds were lost: with the default segment about a quarter of three
-  back-to-back half-resolution clouds arrived, and an eighth at full resolution. A 32 MiB
+  read, and best-effort clouds were lost: with the default segment, bursts of three at five a
+  second, 63 of 120 half-resolution and 33 of 120 full-resolution clouds arrived
+  (`make bench-dds_clouds`, docs/benchmarks.md). A 32 MiB
   segment holds a full-resolution burst of three cameras with room to spare, and every cloud
   arrives (README, "On a robot"). Pages of the segment are only used as they are written; in a
   container give /dev/shm room for it (docker's shm-size option: 1 GB or more).

@@ -1,10 +1,10 @@
 """The project's Fast DDS profile (config/fastdds.xml): camera clouds published back to back by
 another process all arrive, best effort.
 
-Measured on this machine with three 320 x 288 clouds (1.47 MB each) published one after the
-other twice a second: Fast DDS's default 512 KiB shared-memory segment delivered about a quarter
-of them (14 of 60 in one run, 0 of 20 on two of the three topics), the profile's 32 MiB segment
-all 60; at 640 x 576 (5.9 MB), five bursts a second, 16 of 120 against 120 of 120.
+Three 320 x 288 clouds (1.47 MB each) published one after the other twice a second: with Fast
+DDS's default 512 KiB shared-memory segment 2 of 30 arrived in one run, with the profile's 32 MiB
+segment 30 of 30 (`make bench-dds_clouds` measures both side by side at other sizes and rates;
+docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -105,7 +105,7 @@ def test_bursts_of_three_camera_clouds_from_another_process_all_arrive() -> None
         context.try_shutdown()
     assert finished and "published" in output, output
     assert sizes == {320 * 288 * 16}
-    # All 30 with the profile (about a quarter with Fast DDS's default segment); one burst of
-    # slack for a loaded machine.
+    # All 30 with the profile (2 of 30 in one run with Fast DDS's default segment); one burst
+    # of slack for a loaded machine.
     assert sum(counts.values()) >= 3 * (BURSTS - 1), counts
     assert min(counts.values()) >= BURSTS - 2, counts
