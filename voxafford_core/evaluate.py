@@ -620,6 +620,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, dict[str, float]]:
         title += ", the object unnamed"
     if args.no_category_hint:
         title += ", no category hint"
+    title += f", LLM in {predictor.llm_precision}"
     print(format_tables(metrics, title))
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)

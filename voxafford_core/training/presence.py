@@ -110,7 +110,8 @@ def _fit(cfg: TrainConfig, checkpoint, output, *, progress: bool) -> Path:
         head.carried[categories.index(s.category), AFFORDANCES.index(s.affordance)] = 1.0
 
     # The categories, from every training cloud's point features.
-    predictor = AffordancePredictor(model)
+    # float32 on every CPU, so that the head fitted does not depend on the machine.
+    predictor = AffordancePredictor(model, llm_precision="float32")
     shape_rows, shape_labels, shape_ids = [], [], {}
     shape_of = []
     for members in tqdm(

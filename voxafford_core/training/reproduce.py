@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -39,6 +40,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from voxafford_core import DEFAULT_CHECKPOINT
+from voxafford_core.cpu import PRECISION_ENV
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "configs" / "small.yaml"
@@ -385,6 +387,9 @@ def main(argv: Sequence[str] | None = None) -> None:
         help=f"copy the final checkpoint to {DEFAULT_CHECKPOINT} (the default model)",
     )
     args = parser.parse_args(argv)
+    # The LLM in float32 in every step, whatever the CPU offers: the model and its tables are
+    # then the same on every machine (bench/model.py measures what bf16 changes).
+    os.environ[PRECISION_ENV] = "float32"
     work = Path(args.work).resolve()
     timings = work / "timings.json"
     check_recipe(work, Path(args.config))

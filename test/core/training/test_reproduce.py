@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
 import pytest
 
+from voxafford_core.cpu import PRECISION_ENV, resolve_llm_precision
 from voxafford_core.training import reproduce
 from voxafford_core.training.config import load_config
 
@@ -138,6 +140,22 @@ def test_a_work_directory_keeps_to_its_recipe(tmp_path):
     reproduce.check_recipe(tmp_path, reproduce.CONFIG)  # the same again: fine
     with pytest.raises(SystemExit, match=r"another configuration \(differs in \['instructions'"):
         reproduce.check_recipe(tmp_path, reproduce.CONFIG.parent / "small_natural.yaml")
+
+
+def test_every_step_runs_the_llm_in_float32_whatever_the_cpu_offers(tmp_path, monkeypatch):
+    # The steps are subprocesses: they inherit the environment the recipe sets.
+    monkeypatch.setenv(PRECISION_ENV, "bfloat16")
+    seen = []
+
+    def first_step_only(steps, timings):
+        seen.append(os.environ[PRECISION_ENV])
+        raise SystemExit("stopped")
+
+    monkeypatch.setattr(reproduce, "run_steps", first_step_only)
+    with pytest.raises(SystemExit, match="stopped"):
+        reproduce.main(["--work", str(tmp_path)])
+    assert seen == ["float32"]
+    assert resolve_llm_precision() == "float32"
 
 
 def _writer(path: Path, code: int = 0) -> tuple[str, ...]:

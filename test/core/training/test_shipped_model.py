@@ -35,6 +35,8 @@ def test_shipped_checkpoint_is_the_small_preset_and_fits_the_repository():
     assert config["num_points"] == trained.num_points
     assert config["ablation"]["llm_input"] == trained.llm_input == "none"
     assert config["point_backbone"]["channels"] == list(trained.point_backbone_channels)
+    # Its presence head reads what the recipe's stage 3 fits it on.
+    assert config.get("presence_input", "tokens") == trained.presence.affordance_input
     assert (DEFAULT_CHECKPOINT / "model.safetensors").stat().st_size < 50e6
 
 
