@@ -121,7 +121,7 @@ def test_from_checkpoint(tmp_path, predictor):
     with pytest.raises(FileNotFoundError, match="checkpoint"):
         AffordancePredictor.from_checkpoint(tmp_path / "none")
     save_checkpoint(predictor.model, tmp_path)
-    loaded = AffordancePredictor.from_checkpoint(tmp_path)
+    loaded = AffordancePredictor.from_checkpoint(tmp_path, llm_precision=predictor.llm_precision)
     pts = _cloud(200)
     predictor.set_scene(pts)
     loaded.set_scene(pts)
@@ -149,7 +149,7 @@ def test_samplings_average_the_score_maps_of_spread_fps_starts(predictor):
     n = 900
     assert n > predictor.model.config.num_points
     pts = _cloud(n, seed=6)
-    ensemble = AffordancePredictor(predictor.model, samplings=3)
+    ensemble = AffordancePredictor(predictor.model, samplings=3, llm_precision="float32")
     ensemble.set_scene(pts)
     assert len(ensemble._scenes) == 3
     texts = ["grasp", "lift"]

@@ -157,7 +157,8 @@ def test_a_model_without_a_head_answers_none():
 def test_a_checkpoint_keeps_the_head(tmp_path):
     pred = _with_head(seed=3)
     save_checkpoint(pred.model, tmp_path)
-    loaded = AffordancePredictor.from_checkpoint(tmp_path)
+    # float32 as the original: a bf16 LLM on a CPU that has it would round differently.
+    loaded = AffordancePredictor.from_checkpoint(tmp_path, llm_precision="float32")
     assert loaded.model.presence.categories == CATEGORIES
     pts = _cloud(seed=1)
     pred.set_scene(pts)
