@@ -12,6 +12,7 @@ affordance_node:
     samplings: 1               # >1: average that many samplings of the object (steadier masks)
     min_presence: 0.0          # >0: refuse requests the model judges the object does not afford
     category_hint: true        # a query that names no object is told what the object is
+    llm_precision: auto        # bfloat16 where the CPU has it in hardware, else float32
     llm_compile: false         # true: new queries 5-15 % faster, the first waits ~0.5-2 min (g++)
     perception:
       base_frame: panda_link0  # the frame of the fused cloud and of every result

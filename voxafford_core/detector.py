@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from voxafford_core.config import check_choice, param
+from voxafford_core.cpu import LLM_PRECISIONS
 from voxafford_core.perception.categories import (
     CATEGORY_SIZES,
     CATEGORY_WORDS,
@@ -215,6 +216,13 @@ class DetectorConfig:
         description="Average the scores of this many farthest-point samplings of the object "
         "(steadier masks, this many times the model time; AffordancePredictor.samplings)",
     )
+    llm_precision: str = param(
+        "auto",
+        description="Precision of the LLM's layers: auto (bfloat16 where the CPU multiplies "
+        "bf16 in hardware, AVX512-BF16 or AMX, else float32; $VOXAFFORD_LLM_PRECISION where "
+        "set), float32, bfloat16, or plain (the Hugging Face modules as trained); "
+        "AffordancePredictor.llm_precision",
+    )
     llm_compile: bool = param(
         False,
         description="Compile the LLM's layers (torch.compile, needs g++): a new query 5-15 % "
@@ -249,6 +257,7 @@ class DetectorConfig:
 
     def __post_init__(self) -> None:
         check_choice("DetectorConfig", "dtype", self.dtype, DTYPES)
+        check_choice("DetectorConfig", "llm_precision", self.llm_precision, LLM_PRECISIONS)
         if self.checkpoint and self.preset:
             raise ValueError(
                 f"DetectorConfig: checkpoint {self.checkpoint!r} and preset {self.preset!r} are "
@@ -326,7 +335,7 @@ class Detection:
 
 
 #: DetectorConfig fields whose change needs a new model; other changes keep the loaded one.
-MODEL_FIELDS = ("checkpoint", "preset", "device", "dtype", "llm_compile")
+MODEL_FIELDS = ("checkpoint", "preset", "device", "dtype", "llm_precision", "llm_compile")
 
 
 def limit_blas_threads(threads: int) -> None:
@@ -344,6 +353,8 @@ def load_predictor(config: DetectorConfig):
     from voxafford_core.predictor import AffordancePredictor
 
     dtype = getattr(torch, config.dtype)
+    # auto: the environment variable where set, else what the CPU offers.
+    llm_precision = None if config.llm_precision == "auto" else config.llm_precision
     if config.preset:
         return AffordancePredictor.from_preset(
             config.preset,
@@ -351,6 +362,7 @@ def load_predictor(config: DetectorConfig):
             dtype=dtype,
             samplings=config.samplings,
             category_hint=config.category_hint,
+            llm_precision=llm_precision,
             llm_compile=config.llm_compile,
         )
     return AffordancePredictor.from_checkpoint(
@@ -359,6 +371,7 @@ def load_predictor(config: DetectorConfig):
         dtype=dtype,
         samplings=config.samplings,
         category_hint=config.category_hint,
+        llm_precision=llm_precision,
         llm_compile=config.llm_compile,
     )
 

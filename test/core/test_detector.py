@@ -8,6 +8,7 @@ import itertools
 import numpy as np
 import pytest
 
+from voxafford_core.cpu import PRECISION_ENV
 from voxafford_core.detector import AffordanceDetector, DetectorConfig, named_object
 from voxafford_core.perception.synthetic import render_scene
 from voxafford_core.predictor import AffordancePredictor
@@ -278,3 +279,23 @@ def test_a_request_below_min_presence_is_refused_with_the_reason(scene) -> None:
     assert detector.detect(scene.clouds, "cut with the mug").success
     with pytest.raises(ValueError, match="min_presence"):
         DetectorConfig(min_presence=1.5)
+
+
+def test_llm_precision_is_a_model_field_checked_and_passed_to_the_predictor(monkeypatch, scene):
+    with pytest.raises(ValueError, match="llm_precision"):
+        DetectorConfig(llm_precision="half")
+    monkeypatch.delenv(PRECISION_ENV, raising=False)
+    plain = AffordanceDetector(
+        DetectorConfig(preset="tiny", llm_precision="plain"), calibration=scene.calibration
+    )
+    assert plain.predictor.llm_precision == "plain"
+    # A change of precision loads the model again; another field keeps the loaded one.
+    fused = plain.reconfigured(DetectorConfig(preset="tiny", llm_precision="float32"))
+    assert fused.predictor.llm_precision == "float32"
+    assert fused.predictor is not plain.predictor
+    kept = fused.reconfigured(DetectorConfig(preset="tiny", llm_precision="float32", samplings=2))
+    assert kept.predictor is fused.predictor
+    # auto reads the environment where it is set, else what the CPU offers.
+    monkeypatch.setenv(PRECISION_ENV, "plain")
+    auto = AffordanceDetector(DetectorConfig(preset="tiny"), calibration=scene.calibration)
+    assert auto.predictor.llm_precision == "plain"
