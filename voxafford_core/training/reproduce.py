@@ -11,7 +11,7 @@
    masks), then the presence head fitted on that frozen model
    (:mod:`voxafford_core.training.presence`): the model;
 4. ``--ablations``: stage 2 again from the same stage 1 with one thing changed
-   (:data:`ABLATIONS`: ``no_fusion``, ``lora``, ``negatives``), each in ``WORK/NAME``;
+   (:data:`ABLATIONS`: ``no_fusion``, ``lora``, ``negatives``, ``seed``), each in ``WORK/NAME``;
 5. the evaluation: open, closed and ood splits in full and partial view, the natural-language
    held-out set, the real meshes' handle queries; the stage-2 model without the presence
    head (``masks``) and each ablation on :data:`ABLATION_CELLS` and the real meshes.
@@ -60,6 +60,11 @@ ABLATIONS: dict[str, tuple[str, tuple[str, ...]]] = {
         "with negative requests (every shape also asked for an affordance its category never "
         "carries, target all zero)",
         ("stage2.negative_fraction=1.0",),
+    ),
+    "seed": (
+        "unchanged but for its seeds (data order, dropout, the new parts' start): how far "
+        "training stage 2 again moves the figures, the yardstick for the other comparisons",
+        ("seed=1", "model_seed=1"),
     ),
 }
 #: The cells each ablation is compared with the model on, instance by instance.

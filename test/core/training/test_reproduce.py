@@ -48,7 +48,7 @@ def test_recipe_continues_stage_1_then_runs_stage_2_and_the_ablation_from_the_sa
     steps = {
         s.name: s
         for s in reproduce.training_steps(
-            tmp_path, reproduce.CONFIG, ablations=["no_fusion", "lora"]
+            tmp_path, reproduce.CONFIG, ablations=["no_fusion", "lora", "seed"]
         )
     }
     s1 = tmp_path / "s1" / "stage1"
@@ -69,12 +69,19 @@ def test_recipe_continues_stage_1_then_runs_stage_2_and_the_ablation_from_the_sa
     for name, override in [
         ("no_fusion", "use_fusion=false"),
         ("lora", "stage2.frozen_groups=[aff_tokens,scene_projector]"),
+        ("seed", "seed=1"),
     ]:
         (ablation,) = [s for k, s in steps.items() if k.startswith(f"ablation {name}:")]
         assert override in ablation.argv
         assert f"init_from={tmp_path / 's1b' / 'stage1' / 'model'}" in ablation.argv
         assert ablation.output == tmp_path / reproduce.ablation_model(name)
         assert _arg(ablation, "--stage") == "2"
+    # The seed variant is the model's stage 2 but for its two seeds.
+    (seed,) = [s for k, s in steps.items() if k.startswith("ablation seed:")]
+    extra = set(seed.argv) - set(stage2.argv)
+    assert {"seed=1", "model_seed=1"} <= extra
+    assert all(a.startswith(("seed=", "model_seed=", "init_from=", "stage2.prompt_teacher="))
+               or Path(a) == tmp_path / "seed" for a in extra)  # fmt: skip
     # The budget is the model's: no ablation overrides a step count or a learning rate.
     for _, overrides in reproduce.ABLATIONS.values():
         assert not any("steps" in o or "lr" in o.split("=")[0] for o in overrides)
