@@ -34,8 +34,9 @@ from voxafford_core.modeling.language_model import AffordanceLanguageModel
 from voxafford_core.modeling.llm_source import load_causal_lm, resolve_path
 from voxafford_core.modeling.point_backbone import PointTransformer
 from voxafford_core.modeling.point_encoder import PointBERT, load_ulip2_pointbert
-from voxafford_core.modeling.presence import PresenceHead
+from voxafford_core.modeling.presence import PresenceHead, reads_sentence, request_width
 from voxafford_core.modeling.propagation import AffordancePrompt, FeatureInjection
+from voxafford_core.modeling.sentence_encoder import model_dir as sentence_model_dir
 from voxafford_core.modeling.voxafford import SceneProjector, TokenProjection, VoxAfford
 from voxafford_core.modeling.voxel_encoder import VoxelVQVAEEncoder, load_shapellm_vqvae_encoder
 
@@ -219,6 +220,8 @@ def _build(config: VoxAffordConfig) -> VoxAfford:
         num_aff_tokens=config.num_aff_tokens,
     )
     hidden = language_model.hidden_size
+    if config.presence_categories and reads_sentence(config.presence_input):
+        sentence_model_dir()  # the encoder's package, checked before the model is built
     for module in (point_encoder, voxel_encoder):
         module.eval()
         module.requires_grad_(False)
@@ -255,8 +258,9 @@ def _build(config: VoxAffordConfig) -> VoxAfford:
                 categories=tuple(config.presence_categories),
                 affordances=len(AFFORDANCES),
                 point_dim=d,
-                token_dim=config.num_aff_tokens
-                * (hidden if config.presence_input == "llm_states" else d),
+                token_dim=request_width(
+                    config.presence_input, num_tokens=config.num_aff_tokens, dim=d, hidden=hidden
+                ),
             )
             if config.presence_categories
             else None

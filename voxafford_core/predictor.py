@@ -49,7 +49,7 @@ from voxafford_core.cpu import compiler_missing, resolve_llm_compile, resolve_ll
 from voxafford_core.data.instructions import names_an_object, told_instruction
 from voxafford_core.modeling.language_model import FusedDecoder
 from voxafford_core.modeling.llm_source import default_cache_dir
-from voxafford_core.modeling.presence import PresenceHead
+from voxafford_core.modeling.presence import PresenceHead, request_features
 from voxafford_core.modeling.voxafford import SceneEncoding, VoxAfford
 from voxafford_core.perception.categories import QUERY_WORDS, find_category
 from voxafford_core.point_ops import farthest_point_sample, nearest_neighbor_map
@@ -376,11 +376,12 @@ class AffordancePredictor:
             cache.popitem(last=False)
         return torch.stack([t for t, _ in rows]), torch.stack([h for _, h in rows])
 
-    def _request_features(self, tokens: torch.Tensor, states: torch.Tensor) -> torch.Tensor:
-        """What the presence head's affordance classifier reads of the requests ``(Q, F)``:
-        their tokens T or their LLM states side by side (``config.presence_input``)."""
-        source = states if self.model.config.presence_input == "llm_states" else tokens
-        return PresenceHead.token_features(source)
+    def _request_features(
+        self, instructions: Sequence[str], tokens: torch.Tensor, states: torch.Tensor
+    ) -> torch.Tensor:
+        """What the presence head's affordance classifier reads of the requests ``(Q, F)``
+        (``config.presence_input``, :func:`~voxafford_core.modeling.presence.request_features`)."""
+        return request_features(self.model.config.presence_input, instructions, tokens, states)
 
     def _resample(self, pts: torch.Tensor, k: int = 0, count: int = 1) -> torch.Tensor:
         """Sampling ``k`` of ``count``: FPS from the point ``k / count`` of the way through."""
@@ -468,7 +469,8 @@ class AffordancePredictor:
                 total = scores if total is None else total + scores
             if return_presence and self._category_probs is not None:
                 head = self.model.presence
-                p = head(self._category_probs, self._request_features(tokens, states))
+                features = self._request_features(instructions, tokens, states)
+                p = head(self._category_probs, features)
                 presence = p.cpu().numpy().astype(np.float32)
         out = (total / len(self._scenes)).cpu().numpy().astype(np.float32)
         out = out[0] if single else out
@@ -481,7 +483,7 @@ class AffordancePredictor:
     def presence_inputs(self, text: str | Sequence[str]) -> tuple[torch.Tensor, torch.Tensor]:
         """The presence head's inputs for the current scene: the shape features ``(S, F)``, one
         row per sampling, and what its affordance classifier reads of the requests ``(Q, F)``
-        (their tokens T or LLM states side by side, ``config.presence_input``), what
+        (their tokens T, LLM states or sentence embeddings, ``config.presence_input``), what
         :mod:`voxafford_core.training.presence` fits the head on."""
         if not self._scenes:
             raise ValueError("no scene set; call set_scene(points) before presence_inputs()")
@@ -497,7 +499,8 @@ class AffordancePredictor:
             ).clone()
             if not instructions:
                 return shape, torch.empty(0)
-            request = self._request_features(*self._tokens(scene, instructions)).clone()
+            tokens, states = self._tokens(scene, instructions)
+            request = self._request_features(instructions, tokens, states).clone()
         return shape, request
 
 

@@ -250,7 +250,7 @@ class DecoderConfig:
 LLM_INPUTS = ("point", "voxel", "both", "none")
 #: What the presence head's affordance classifier can read of a request
 #: (:attr:`VoxAffordConfig.presence_input`).
-PRESENCE_INPUTS = ("tokens", "llm_states")
+PRESENCE_INPUTS = ("tokens", "llm_states", "sentence", "tokens_sentence")
 
 
 @dataclass
@@ -330,8 +330,10 @@ class VoxAffordConfig:
     presence_input: str = param(
         "tokens",
         description="what the presence head's affordance classifier reads of a request: "
-        "'tokens', the projected affordance tokens T (K x decoder.dim), or 'llm_states', the "
-        "LLM's own <AFF_j> hidden states side by side (K x the LLM's hidden size)",
+        "'tokens', the projected affordance tokens T (K x decoder.dim); 'llm_states', the "
+        "LLM's own <AFF_j> hidden states side by side (K x the LLM's hidden size); 'sentence', "
+        "the request's all-MiniLM-L6-v2 embedding (384); 'tokens_sentence', T and that "
+        "embedding side by side",
     )
 
     def __post_init__(self) -> None:

@@ -11,22 +11,69 @@ with the other:
 
 ``P(c | shape)``: a linear classifier over the training categories on the point backbone's
 features of the scene (mean and max over points; the query plays no part); ``P(a | request)``:
-a linear classifier over the 18 affordances on the request's affordance tokens T, or on the
-LLM's ``<AFF_j>`` states they are projected from (``VoxAffordConfig.presence_input``; the shape
-plays no part: the shipped LLM reads the instruction only); ``carried``: which affordances the
-training data gives each category. Fitted on the frozen model after stage 2
+a linear classifier over the 18 affordances on what ``VoxAffordConfig.presence_input`` names
+(:func:`request_features`): the request's affordance tokens T, the LLM's ``<AFF_j>`` states
+they are projected from, the request's sentence embedding
+(:mod:`voxafford_core.modeling.sentence_encoder`), or T and that embedding side by side (the
+shape plays no part: the shipped LLM reads the instruction only); ``carried``: which
+affordances the training data gives each category. Fitted on the frozen model after stage 2
 (:mod:`voxafford_core.training.presence`), it changes no mask.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 from torch import nn
 
+from voxafford_core.modeling.sentence_encoder import SENTENCE_DIM, sentence_encoder
+
+
+def reads_sentence(presence_input: str) -> bool:
+    """Whether a head of this input reads the request's sentence embedding."""
+    return presence_input in ("sentence", "tokens_sentence")
+
+
+def request_width(presence_input: str, *, num_tokens: int, dim: int, hidden: int) -> int:
+    """The width of :func:`request_features` for ``num_tokens`` affordance tokens of width
+    ``dim`` projected from LLM states of width ``hidden``."""
+    widths = {
+        "tokens": num_tokens * dim,
+        "llm_states": num_tokens * hidden,
+        "sentence": SENTENCE_DIM,
+        "tokens_sentence": num_tokens * dim + SENTENCE_DIM,
+    }
+    if presence_input not in widths:
+        raise ValueError(f"unknown presence input {presence_input!r}; one of {sorted(widths)}")
+    return widths[presence_input]
+
+
+def request_features(
+    presence_input: str,
+    instructions: Sequence[str],
+    tokens: torch.Tensor | None = None,
+    states: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """What the affordance classifier reads of the requests ``(Q, F)``: the ``tokens`` T
+    ``(Q, K, D)`` or the LLM ``states`` ``(Q, K, H)`` side by side, the sentence embedding of
+    each of ``instructions`` (the requests as the LLM reads them), or T and it side by side."""
+    parts = []
+    if presence_input in ("tokens", "tokens_sentence"):
+        parts.append(PresenceHead.token_features(tokens))
+    elif presence_input == "llm_states":
+        parts.append(PresenceHead.token_features(states))
+    if reads_sentence(presence_input):
+        device = parts[0].device if parts else torch.device("cpu")
+        parts.append(sentence_encoder()(instructions).to(device))
+    if not parts:
+        raise ValueError(f"unknown presence input {presence_input!r}")
+    return torch.cat(parts, dim=1)
+
 
 class PresenceHead(nn.Module):
-    """``PresenceHead(categories, affordances=18, point_dim=D, token_dim=K*D)`` (``K*H`` for
-    a head that reads the LLM's states).
+    """``PresenceHead(categories, affordances=18, point_dim=D, token_dim=F)``, ``F`` the width
+    of what the affordance classifier reads (:func:`request_width`; ``K*D`` for the tokens).
 
     ``categories``: the names the category classifier tells apart, in order
     (:attr:`categories`). Inputs are standardised with the statistics of the features the head

@@ -233,8 +233,10 @@ class PresenceConfig:
     affordance_input: str = param(
         "tokens",
         description="what the affordance classifier reads of a request: 'tokens', the "
-        "projected affordance tokens T, or 'llm_states', the LLM's <AFF_j> hidden states side "
-        "by side (before the projection that stage 2 fits to the masks)",
+        "projected affordance tokens T; 'llm_states', the LLM's <AFF_j> hidden states side "
+        "by side (before the projection that stage 2 fits to the masks); 'sentence', the "
+        "request's all-MiniLM-L6-v2 sentence embedding; 'tokens_sentence', T and that "
+        "embedding side by side",
     )
 
     instructions: int = param(

@@ -9,8 +9,9 @@ are unchanged):
 
 - the category classifier, on the point backbone's features of every training cloud (stage
   2's shapes and views), labelled with its category;
-- the affordance classifier, on the affordance tokens T (or, with ``presence.affordance_input:
-  llm_states``, on the LLM's states they are projected from) of ``presence.instructions`` training
+- the affordance classifier, on the affordance tokens T (or, with ``presence.affordance_input``,
+  on the LLM's states they are projected from, on the request's sentence embedding, or on T
+  and it side by side) of ``presence.instructions`` training
   instructions (:func:`train.text_fit_instructions`, stage 2's style; the same draw as the
   text fit when the counts agree, so its cached LLM states serve), labelled with the
   affordance each asks for, at the weight decay that carries best from the templates' words
@@ -36,7 +37,7 @@ from tqdm import tqdm
 
 from voxafford_core.checkpoint import load_checkpoint, save_checkpoint
 from voxafford_core.data.affordances import AFFORDANCES
-from voxafford_core.modeling.presence import PresenceHead
+from voxafford_core.modeling.presence import PresenceHead, request_features, request_width
 from voxafford_core.predictor import AffordancePredictor
 from voxafford_core.training.config import PresenceConfig, TrainConfig, load_config
 from voxafford_core.training.train import _StageData, cached_token_states, text_fit_instructions
@@ -98,13 +99,16 @@ def _fit(cfg: TrainConfig, checkpoint, output, *, progress: bool) -> Path:
     samples = data.dataset.samples
     categories = tuple(sorted({s.category for s in samples}))
     d = model.config.decoder.dim
-    reads_states = pc.affordance_input == "llm_states"
-    request_dim = model.language_model.hidden_size if reads_states else d
     head = PresenceHead(
         categories=categories,
         affordances=len(AFFORDANCES),
         point_dim=d,
-        token_dim=model.config.num_aff_tokens * request_dim,
+        token_dim=request_width(
+            pc.affordance_input,
+            num_tokens=model.config.num_aff_tokens,
+            dim=d,
+            hidden=model.language_model.hidden_size,
+        ),
     )
     for s in samples:
         head.carried[categories.index(s.category), AFFORDANCES.index(s.affordance)] = 1.0
@@ -132,13 +136,15 @@ def _fit(cfg: TrainConfig, checkpoint, output, *, progress: bool) -> Path:
     pts = data.draw([0], torch.Generator().manual_seed(cfg.seed))[0]
 
     def token_features_of(items) -> tuple[torch.Tensor, torch.Tensor]:
-        states = cached_token_states(model, pts, [t for t, _, _ in items], progress=progress)
-        states = states.to(model.decoder.mask_token.weight.dtype)
-        if not reads_states:
+        texts = [t for t, _, _ in items]
+        states = tokens = None
+        if pc.affordance_input != "sentence":  # the sentence embedding alone needs no LLM
+            states = cached_token_states(model, pts, texts, progress=progress)
+            states = states.to(model.decoder.mask_token.weight.dtype)
             with torch.no_grad():
-                states = model.token_projection(states)
+                tokens = model.token_projection(states)
         labels = torch.tensor([AFFORDANCES.index(a) for _, _, a in items])
-        return PresenceHead.token_features(states), labels
+        return request_features(pc.affordance_input, texts, tokens, states).float(), labels
 
     decay, transfer = choose_affordance_decay(cfg, samples, token_features_of)
     items = text_fit_instructions(

@@ -12,6 +12,7 @@ from voxafford_core.checkpoint import save_checkpoint
 from voxafford_core.data.affordances import AFFORDANCES
 from voxafford_core.evaluate import OOD_PAIRS
 from voxafford_core.modeling.presence import PresenceHead
+from voxafford_core.modeling.sentence_encoder import SENTENCE_DIM, sentence_encoder
 from voxafford_core.predictor import AffordancePredictor
 from voxafford_core.training import presence
 from voxafford_core.training.config import PresenceConfig, load_config
@@ -145,6 +146,49 @@ def test_a_head_that_reads_the_llm_states_gets_them_and_keeps_them_in_its_checkp
     np.testing.assert_allclose(loaded.query(TEXTS, return_presence=True)[1], p, rtol=1e-6)
 
 
+def test_a_head_that_reads_sentences_gets_the_tokens_and_the_embedding_side_by_side(tmp_path):
+    pred = AffordancePredictor.from_preset("tiny", seed=0, llm_precision="float32")
+    model = pred.model
+    k, d = model.config.num_aff_tokens, model.config.decoder.dim
+    torch.manual_seed(0)
+    head = PresenceHead(
+        categories=CATEGORIES,
+        affordances=len(AFFORDANCES),
+        point_dim=d,
+        token_dim=k * d + SENTENCE_DIM,
+    )
+    with torch.no_grad():
+        head.carried[2, AFFORDANCES.index("grasp")] = 1.0
+        head.carried[1, AFFORDANCES.index("cut")] = 1.0
+        head.affordance.weight.mul_(30.0)
+    model.presence = head.eval()
+    model.config.presence_categories = CATEGORIES
+    model.config.presence_input = "tokens_sentence"
+    pts = _cloud(seed=4)
+    pred.set_scene(pts)
+    _, p = pred.query(TEXTS, return_presence=True)
+    # By hand: T side by side, then the embedding of each request as the LLM reads it.
+    shape, request = pred.presence_inputs(TEXTS)
+    instructions = pred._instructions(TEXTS, None)
+    assert request.shape == (3, k * d + SENTENCE_DIM)
+    torch.testing.assert_close(request[:, k * d :], sentence_encoder()(instructions))
+    with torch.inference_mode():
+        tokens, _ = pred._tokens(pred._scenes[0][0], instructions)
+    torch.testing.assert_close(request[:, : k * d], tokens.reshape(3, -1).float())
+    with torch.no_grad():
+        expected = head(head.category_probs(shape)[0], request).numpy()
+    np.testing.assert_allclose(p, expected, rtol=1e-5, atol=1e-7)
+    # The embedding moves the presence: the same tokens with another request's embedding.
+    with torch.no_grad():
+        swapped = torch.cat([request[:, : k * d], request[[1, 2, 0], k * d :]], dim=1)
+        assert not np.allclose(head(head.category_probs(shape)[0], swapped).numpy(), p)
+    save_checkpoint(model, tmp_path)
+    loaded = AffordancePredictor.from_checkpoint(tmp_path, llm_precision="float32")
+    assert loaded.model.config.presence_input == "tokens_sentence"
+    loaded.set_scene(pts)
+    np.testing.assert_allclose(loaded.query(TEXTS, return_presence=True)[1], p, rtol=1e-6)
+
+
 def test_a_model_without_a_head_answers_none():
     pred = AffordancePredictor.from_preset("tiny", seed=0)
     assert not pred.has_presence
@@ -200,7 +244,7 @@ def test_presence_config_rejects_bad_values():
         VoxAffordConfig(presence_input="T")
 
 
-@pytest.mark.parametrize("request_input", ["tokens", "llm_states"])
+@pytest.mark.parametrize("request_input", ["tokens", "llm_states", "sentence", "tokens_sentence"])
 def test_the_fit_runs_on_training_data_and_ships_a_head(mini_data, tmp_path, request_input):
     from voxafford_core.training.train import _StageData
 
@@ -242,9 +286,15 @@ def test_the_fit_runs_on_training_data_and_ships_a_head(mini_data, tmp_path, req
     assert loaded.has_presence and head.categories == tuple(report["categories"])
     # The classifier reads what it was fitted on, and the checkpoint says which.
     model = loaded.model
-    width = model.language_model.hidden_size if request_input == "llm_states" else 0
-    width = width or model.config.decoder.dim
-    assert head.affordance.in_features == model.config.num_aff_tokens * width
+    k, d, hidden = model.config.num_aff_tokens, model.config.decoder.dim, 0
+    hidden = model.language_model.hidden_size
+    width = {
+        "tokens": k * d,
+        "llm_states": k * hidden,
+        "sentence": SENTENCE_DIM,
+        "tokens_sentence": k * d + SENTENCE_DIM,
+    }[request_input]
+    assert head.affordance.in_features == width
     assert model.config.presence_input == request_input
     for c, a in carried:
         assert head.carried[head.categories.index(c), AFFORDANCES.index(a)] == 1.0
