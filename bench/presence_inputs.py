@@ -1,10 +1,12 @@
-"""What the presence head's affordance classifier should read: the projected tokens or the LLM?
+"""What the presence head's affordance classifier should read: tokens, LLM states, a sentence?
 
 The shipped head's P(affordance | request) is a linear classifier on the request's projected
 affordance tokens T (:class:`voxafford_core.modeling.presence.PresenceHead`). This fits the
 same classifier (:func:`voxafford_core.training.presence.fit_classifier`, the recipe's rate,
-steps and weight decays) on three inputs: T, the mean of the LLM's own ``<AFF_j>`` states,
-and the three states side by side. Each is judged two ways:
+steps and weight decays) on five inputs: T, the mean of the LLM's own ``<AFF_j>`` states,
+the three states side by side, the request's all-MiniLM-L6-v2 sentence embedding
+(:mod:`voxafford_core.modeling.sentence_encoder`), and T and that embedding side by side. Each
+is judged two ways:
 
 - the recipe's criterion: fitted on training instructions in the templates' words, measured on
   as many in everyday words, and the other way round (``transfer``);
@@ -43,6 +45,7 @@ from voxafford_core.data.instructions import (
     make_instruction,
     object_phrase,
 )
+from voxafford_core.modeling.sentence_encoder import sentence_encoder
 from voxafford_core.predictor import DEFAULT_CHECKPOINT
 from voxafford_core.training.config import load_config
 from voxafford_core.training.presence import fit_classifier
@@ -100,10 +103,13 @@ def main(argv: list[str] | None = None) -> int:
         with torch.no_grad():
             dtype = model.decoder.mask_token.weight.dtype
             tokens = model.token_projection(states.to(dtype)).float()
+        sentences = sentence_encoder()(texts)
         return {
             "tokens T": tokens.reshape(len(texts), -1),
             "LLM states, mean": states.mean(dim=1),
             "LLM states, side by side": states.reshape(len(texts), -1),
+            "sentence": sentences,
+            "tokens T + sentence": torch.cat([tokens.reshape(len(texts), -1), sentences], 1),
         }
 
     grammars = []
