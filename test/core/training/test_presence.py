@@ -11,7 +11,7 @@ import torch
 from voxafford_core.checkpoint import save_checkpoint
 from voxafford_core.data.affordances import AFFORDANCES
 from voxafford_core.evaluate import OOD_PAIRS
-from voxafford_core.modeling.presence import PresenceHead
+from voxafford_core.modeling.presence import PresenceHead, request_width
 from voxafford_core.modeling.sentence_encoder import SENTENCE_DIM, sentence_encoder
 from voxafford_core.predictor import AffordancePredictor
 from voxafford_core.training import presence
@@ -21,7 +21,8 @@ TEXTS = ["grasp the mug by its handle", "cut with it", "pour from the bottle"]
 CATEGORIES = ("bottle", "knife", "mug")
 
 
-def _with_head(seed: int = 0) -> AffordancePredictor:
+def _with_head(seed: int = 0, presence_input: str = "tokens") -> AffordancePredictor:
+    """The tiny preset with a random, confident head reading ``presence_input``."""
     pred = AffordancePredictor.from_preset("tiny", seed=0, llm_precision="float32")
     model = pred.model
     d = model.config.decoder.dim
@@ -30,7 +31,12 @@ def _with_head(seed: int = 0) -> AffordancePredictor:
         categories=CATEGORIES,
         affordances=len(AFFORDANCES),
         point_dim=d,
-        token_dim=model.config.num_aff_tokens * d,
+        token_dim=request_width(
+            presence_input,
+            num_tokens=model.config.num_aff_tokens,
+            dim=d,
+            hidden=model.language_model.hidden_size,
+        ),
     )
     with torch.no_grad():
         head.carried[2, AFFORDANCES.index("grasp")] = 1.0
@@ -39,6 +45,7 @@ def _with_head(seed: int = 0) -> AffordancePredictor:
         head.category.weight.mul_(30.0)
     model.presence = head.eval()
     model.config.presence_categories = CATEGORIES
+    model.config.presence_input = presence_input
     return pred
 
 
@@ -110,24 +117,10 @@ def test_presence_is_the_category_and_affordance_probabilities_through_the_table
 
 
 def test_a_head_that_reads_the_llm_states_gets_them_and_keeps_them_in_its_checkpoint(tmp_path):
-    pred = AffordancePredictor.from_preset("tiny", seed=0, llm_precision="float32")
-    model = pred.model
+    pred = _with_head(presence_input="llm_states")
+    model, head = pred.model, pred.model.presence
     hidden, k = model.language_model.hidden_size, model.config.num_aff_tokens
     assert hidden != model.config.decoder.dim  # the two inputs cannot be mistaken for each other
-    torch.manual_seed(0)
-    head = PresenceHead(
-        categories=CATEGORIES,
-        affordances=len(AFFORDANCES),
-        point_dim=model.config.decoder.dim,
-        token_dim=k * hidden,
-    )
-    with torch.no_grad():
-        head.carried[2, AFFORDANCES.index("grasp")] = 1.0
-        head.carried[1, AFFORDANCES.index("cut")] = 1.0
-        head.affordance.weight.mul_(30.0)
-    model.presence = head.eval()
-    model.config.presence_categories = CATEGORIES
-    model.config.presence_input = "llm_states"
     pts = _cloud(seed=2)
     pred.set_scene(pts)
     _, p = pred.query(TEXTS, return_presence=True)
@@ -147,23 +140,10 @@ def test_a_head_that_reads_the_llm_states_gets_them_and_keeps_them_in_its_checkp
 
 
 def test_a_head_that_reads_sentences_gets_the_tokens_and_the_embedding_side_by_side(tmp_path):
-    pred = AffordancePredictor.from_preset("tiny", seed=0, llm_precision="float32")
-    model = pred.model
+    pred = _with_head(presence_input="tokens_sentence")
+    model, head = pred.model, pred.model.presence
     k, d = model.config.num_aff_tokens, model.config.decoder.dim
-    torch.manual_seed(0)
-    head = PresenceHead(
-        categories=CATEGORIES,
-        affordances=len(AFFORDANCES),
-        point_dim=d,
-        token_dim=k * d + SENTENCE_DIM,
-    )
-    with torch.no_grad():
-        head.carried[2, AFFORDANCES.index("grasp")] = 1.0
-        head.carried[1, AFFORDANCES.index("cut")] = 1.0
-        head.affordance.weight.mul_(30.0)
-    model.presence = head.eval()
-    model.config.presence_categories = CATEGORIES
-    model.config.presence_input = "tokens_sentence"
+    assert head.affordance.in_features == k * d + SENTENCE_DIM
     pts = _cloud(seed=4)
     pred.set_scene(pts)
     _, p = pred.query(TEXTS, return_presence=True)
