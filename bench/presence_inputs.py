@@ -15,6 +15,10 @@ is judged two ways:
   :func:`~voxafford_core.data.grammar.find_in_inventory`), three instructions per (category,
   affordance) pair in the evaluation's sentence frames (``fresh``: top-1 right): what an input
   is chosen by, at the weight decay its own transfer picks;
+- on the same fresh words, how well the presence a head gives (the category known) tells the
+  pairs the training data carries from instructions for an affordance the category never
+  carries, one per such pair (``separation``: the share of (carried, absent) pairs ranked
+  right, 0.5 by chance): what the class-level mIoU^c needs of a head, which top-1 does not say;
 - reported only, never used to choose: OpenAD's open-set names, three instructions per pair
   (``open p``: the right affordance's mean probability; ``top-1``; ``own``: top-1 among the
   object's own affordances).
@@ -25,7 +29,8 @@ Needs the training data of ``make train`` (``runs/reproduce/data/train``, or ``-
 ``python -m voxafford_core.data.generate`` wrote it with the seed and counts ``make train``
 uses). About 3 min on 2 cores with the LLM states cached in ``$VOXAFFORD_CACHE/token_states``
 (``~/.cache/voxafford`` unless set). Prints a table, then as its last line one JSON
-object ``{input: {decay: {"transfer", "fresh_top1", "open_p", "open_top1", "open_own"}}}``.
+object ``{input: {decay: {"transfer", "fresh_top1", "fresh_separation", "open_p", "open_top1",
+"open_own"}}}``.
 """
 
 from __future__ import annotations
@@ -132,8 +137,23 @@ def main(argv: list[str] | None = None) -> int:
         for a in affordances
         for _ in range(3)
     ]
+    # The same fresh words asked of categories that never carry the affordance, one per pair.
+    absent_items = [
+        (fresh_instruction(c, a, rng), c, a)
+        for c, affordances in CATEGORY_AFFORDANCES.items()
+        for a in AFFORDANCES
+        if a not in affordances
+    ]
+    carried = torch.zeros(len(CATEGORY_AFFORDANCES), len(AFFORDANCES))
+    row_of = {c: i for i, c in enumerate(CATEGORY_AFFORDANCES)}
+    for s in samples:  # what the training data gives each category, as the head's table
+        carried[row_of[s.category], AFFORDANCES.index(s.affordance)] = 1.0
     fresh_x = inputs([t for t, _, _ in fresh_items])
     fresh_y = torch.tensor([AFFORDANCES.index(a) for _, _, a in fresh_items])
+    absent_x = inputs([t for t, _, _ in absent_items])
+    present_rows = torch.tensor([row_of[c] for _, c, _ in fresh_items])
+    in_table = carried[present_rows, fresh_y] > 0
+    absent_rows = torch.tensor([row_of[c] for _, c, _ in absent_items])
     open_x = inputs([t for t, _, _ in open_items])
     open_y = torch.tensor([AFFORDANCES.index(a) for _, _, a in open_items])
     own = [[AFFORDANCES.index(a) for a in CATEGORY_AFFORDANCES[c]] for _, c, _ in open_items]
@@ -143,8 +163,8 @@ def main(argv: list[str] | None = None) -> int:
         f"fresh words, {len(open_items)} with open-set names (reported only)"
     )
     print(
-        f"{'input':26s} {'decay':>7s} {'transfer':>9s} {'fresh':>6s} {'open p':>7s} {'top-1':>6s} "
-        f"{'own':>6s}"
+        f"{'input':26s} {'decay':>7s} {'transfer':>9s} {'fresh':>6s} {'separ.':>6s} "
+        f"{'open p':>7s} {'top-1':>6s} {'own':>6s}"
     )
     out: dict[str, dict[str, dict[str, float]]] = {}
     for name in open_x:
@@ -162,7 +182,18 @@ def main(argv: list[str] | None = None) -> int:
             mean, inv_std, _ = fit_classifier(layer, x, y, fifth, pc, weight_decay=decay)
             with torch.no_grad():
                 p = torch.softmax(layer((open_x[name] - mean) * inv_std), dim=-1)
-                fresh = layer((fresh_x[name] - mean) * inv_std).argmax(dim=1)
+                fresh_logits = layer((fresh_x[name] - mean) * inv_std)
+                fresh = fresh_logits.argmax(dim=1)
+                # The presence a head gives each request on its named category (the category
+                # known): carried affordances should score above absent ones.
+                present_p = (torch.softmax(fresh_logits, -1) * carried[present_rows]).sum(1)
+                present_p = present_p[in_table]  # the ood pairs are not in the table
+                absent_logits = layer((absent_x[name] - mean) * inv_std)
+                absent_p = (torch.softmax(absent_logits, -1) * carried[absent_rows]).sum(1)
+                separation = float(
+                    (present_p[:, None] > absent_p[None, :]).float().mean()
+                    + 0.5 * (present_p[:, None] == absent_p[None, :]).float().mean()
+                )
             fresh_top1 = float((fresh == fresh_y).float().mean())
             right = float(p[torch.arange(len(open_y)), open_y].mean())
             top1 = float((p.argmax(dim=1) == open_y).float().mean())
@@ -174,6 +205,7 @@ def main(argv: list[str] | None = None) -> int:
             row = {
                 "transfer": round(float(np.mean(carry)), 3),
                 "fresh_top1": round(fresh_top1, 3),
+                "fresh_separation": round(separation, 3),
                 "open_p": round(right, 3),
                 "open_top1": round(top1, 3),
                 "open_own": round(own_right, 3),
@@ -181,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
             out.setdefault(name, {})[str(decay)] = row
             print(
                 f"{name:26s} {decay:>7g} {row['transfer']:9.3f} {row['fresh_top1']:6.3f} "
-                f"{row['open_p']:7.3f} "
+                f"{row['fresh_separation']:6.3f} {row['open_p']:7.3f} "
                 f"{row['open_top1']:6.3f} {row['open_own']:6.3f}",
                 flush=True,
             )
