@@ -46,3 +46,11 @@ def test_a_missing_package_is_a_clear_error(monkeypatch):
     )
     with pytest.raises(RuntimeError, match="make setup"):
         se.model_dir()
+
+
+def test_another_version_of_the_package_is_named_in_a_warning(monkeypatch):
+    import importlib.metadata
+
+    monkeypatch.setattr(importlib.metadata, "version", lambda name: "9.9.9")
+    with pytest.warns(RuntimeWarning, match="9.9.9 is installed"):
+        se.model_dir()
