@@ -1,7 +1,7 @@
 """The shipped model from nothing, in one command: data, every stage, the evaluation tables.
 
     python -m voxafford_core.training.reproduce [--work runs/reproduce] [--ablations NAME ...]
-        [--ship]
+        [--heads INPUT ...] [--ship]
 
 (``make train``). Steps, each the command the README's "Training and evaluation" shows:
 
@@ -12,6 +12,9 @@
    (:mod:`voxafford_core.training.presence`): the model;
 4. ``--ablations``: stage 2 again from the same stage 1 with one thing changed
    (:data:`ABLATIONS`: ``no_fusion``, ``lora``, ``negatives``, ``seed``), each in ``WORK/NAME``;
+   ``--heads``: the presence head fitted again on the same stage 2, reading another input
+   (``presence.affordance_input``), each in ``WORK/head_INPUT`` and evaluated on every cell
+   (its masks are the model's; its class level is what differs);
 5. the evaluation: open, closed and ood splits in full and partial view, the natural-language
    held-out set, the real meshes' handle queries; the stage-2 model without the presence
    head (``masks``) and each ablation on :data:`ABLATION_CELLS` and the real meshes.
@@ -41,6 +44,7 @@ from pathlib import Path
 
 from voxafford_core import DEFAULT_CHECKPOINT
 from voxafford_core.cpu import PRECISION_ENV
+from voxafford_core.modeling.config import PRESENCE_INPUTS
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "configs" / "small.yaml"
@@ -79,6 +83,16 @@ def ablation_model(name: str) -> Path:
     return Path(name) / "stage2" / "model"
 
 
+def head_name(presence_input: str) -> str:
+    """The name of the model with its presence head fitted again on ``presence_input``."""
+    return f"head_{presence_input}"
+
+
+def head_model(presence_input: str) -> Path:
+    """Where that model is, inside WORK."""
+    return Path(head_name(presence_input)) / "model"
+
+
 SPLITS = ("open", "closed", "ood")
 VIEWS = ("full", "partial")
 
@@ -96,7 +110,9 @@ def _module(name: str, *args: str) -> tuple[str, ...]:
     return (sys.executable, "-m", name, *args)
 
 
-def training_steps(work: Path, config: Path, *, ablations: Sequence[str] = ()) -> list[Step]:
+def training_steps(
+    work: Path, config: Path, *, ablations: Sequence[str] = (), heads: Sequence[str] = ()
+) -> list[Step]:
     """Data generation and the training stages, in order."""
     train, evaluation = work / "data" / "train", work / "data" / "eval"
     s1, s1b = work / "s1", work / "s1b"
@@ -165,6 +181,19 @@ def training_steps(work: Path, config: Path, *, ablations: Sequence[str] = ()) -
             ),
         ),
     ]
+    for presence_input in heads:
+        steps.append(
+            Step(
+                f"{head_name(presence_input)}: the presence head again, on {presence_input}",
+                work / head_model(presence_input),
+                _module(
+                    "voxafford_core.training.presence",
+                    *("--config", str(config), "--checkpoint", str(work / MASKS)),
+                    *("--output", str(work / head_name(presence_input)), f"data_dir={train}"),
+                    f"presence.affordance_input={presence_input}",
+                ),
+            )
+        )
     for name in ablations:
         what, overrides = ABLATIONS[name]
         steps.append(
@@ -387,6 +416,15 @@ def main(argv: Sequence[str] | None = None) -> None:
         + "; ".join(f"{k}: {v[0]}" for k, v in ABLATIONS.items()),
     )
     parser.add_argument(
+        "--heads",
+        nargs="+",
+        default=[],
+        choices=PRESENCE_INPUTS,
+        help="also fit the presence head again on the same stage 2 reading each of these "
+        "inputs (presence.affordance_input) and evaluate each on every cell: the masks are the "
+        "model's, the class level is the head's",
+    )
+    parser.add_argument(
         "--ship",
         action="store_true",
         help=f"copy the final checkpoint to {DEFAULT_CHECKPOINT} (the default model)",
@@ -398,10 +436,18 @@ def main(argv: Sequence[str] | None = None) -> None:
     work = Path(args.work).resolve()
     timings = work / "timings.json"
     check_recipe(work, Path(args.config))
-    run_steps(training_steps(work, Path(args.config), ablations=args.ablations), timings)
-    names = ["model", "masks", *args.ablations]
+    run_steps(
+        training_steps(work, Path(args.config), ablations=args.ablations, heads=args.heads),
+        timings,
+    )
+    heads = [head_name(h) for h in args.heads]
+    names = ["model", "masks", *args.ablations, *heads]
     steps = evaluation_steps(work, work / MODEL, "model")
     steps += evaluation_steps(work, work / MASKS, "masks", ABLATION_CELLS)
+    for presence_input in args.heads:
+        steps += evaluation_steps(
+            work, work / head_model(presence_input), head_name(presence_input)
+        )
     for name in args.ablations:
         steps += evaluation_steps(work, work / ablation_model(name), name, ABLATION_CELLS)
     run_steps(steps, timings)

@@ -125,6 +125,53 @@ def test_the_presence_step_parses_as_the_fit_reads_it(tmp_path):
     assert cfg == load_config(reproduce.CONFIG, [f"data_dir={cfg.data_dir}"])
 
 
+def test_a_head_is_fitted_again_on_the_model_s_stage_2_reading_its_input(tmp_path):
+    from voxafford_core.training.presence import _parse
+
+    steps = reproduce.training_steps(tmp_path, reproduce.CONFIG, heads=["llm_states", "sentence"])
+    heads = [s for s in steps if s.name.startswith("head_")]
+    assert [s.output for s in heads] == [
+        tmp_path / "head_llm_states" / "model",
+        tmp_path / "head_sentence" / "model",
+    ]
+    (tmp_path / reproduce.MASKS).mkdir(parents=True)
+    (tmp_path / reproduce.MASKS / "config.json").write_text("{}")
+    (shipped,) = [s for s in steps if s.name.startswith("stage 3")]
+    shipped_cfg, _ = _parse(list(shipped.argv[3:]))
+    for step, presence_input in zip(heads, ("llm_states", "sentence"), strict=True):
+        # After stage 2, from the same stage-2 model as the shipped head, one setting changed.
+        assert steps.index(step) > steps.index(shipped)
+        cfg, args = _parse(list(step.argv[3:]))
+        assert Path(args.checkpoint) == tmp_path / reproduce.MASKS
+        assert cfg.presence.affordance_input == presence_input
+        assert cfg == load_config(
+            reproduce.CONFIG,
+            [f"data_dir={cfg.data_dir}", f"presence.affordance_input={presence_input}"],
+        )
+        assert cfg.stage2 == shipped_cfg.stage2 and cfg.presence != shipped_cfg.presence
+
+
+def test_make_train_evaluates_each_head_on_every_cell(tmp_path, monkeypatch):
+    planned = []
+
+    def record(steps, timings):
+        planned.extend(steps)
+        if any(s.name.startswith("evaluate") for s in steps):
+            raise SystemExit("planned")
+
+    monkeypatch.setattr(reproduce, "run_steps", record)
+    with pytest.raises(SystemExit, match="planned"):
+        reproduce.main(["--work", str(tmp_path), "--heads", "llm_states"])
+    evaluated = {s.output.name for s in planned if s.name.startswith("evaluate head_")}
+    cells = [f"{s}_{v}" for s in reproduce.SPLITS for v in reproduce.VIEWS]
+    cells += [f"natural_{v}" for v in reproduce.VIEWS]
+    assert evaluated == {f"head_llm_states_{c}.json" for c in cells} | {
+        "head_llm_states_real_handles.json"
+    }
+    with pytest.raises(SystemExit):
+        reproduce.main(["--work", str(tmp_path), "--heads", "T"])  # not an input
+
+
 def test_comparisons_pair_the_model_with_its_masks_and_the_masks_with_each_ablation():
     assert reproduce.comparisons(["no_fusion", "lora"]) == [
         ("model", "masks"),
