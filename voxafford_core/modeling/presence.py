@@ -27,26 +27,37 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from voxafford_core.modeling.config import PRESENCE_INPUTS
 from voxafford_core.modeling.sentence_encoder import SENTENCE_DIM, sentence_encoder
+
+#: What each presence input reads of a request, side by side in this order: ``tokens`` the
+#: affordance tokens T, ``states`` the LLM's ``<AFF_j>`` states, ``sentence`` the sentence
+#: embedding (the keys are :data:`~voxafford_core.modeling.config.PRESENCE_INPUTS`, which the
+#: configs check against without importing torch).
+INPUT_PARTS: dict[str, tuple[str, ...]] = {
+    "tokens": ("tokens",),
+    "llm_states": ("states",),
+    "sentence": ("sentence",),
+    "tokens_sentence": ("tokens", "sentence"),
+}
+
+
+def _parts(presence_input: str) -> tuple[str, ...]:
+    if presence_input not in INPUT_PARTS:
+        raise ValueError(f"unknown presence input {presence_input!r}; one of {PRESENCE_INPUTS}")
+    return INPUT_PARTS[presence_input]
 
 
 def reads_sentence(presence_input: str) -> bool:
     """Whether a head of this input reads the request's sentence embedding."""
-    return presence_input in ("sentence", "tokens_sentence")
+    return "sentence" in _parts(presence_input)
 
 
 def request_width(presence_input: str, *, num_tokens: int, dim: int, hidden: int) -> int:
     """The width of :func:`request_features` for ``num_tokens`` affordance tokens of width
     ``dim`` projected from LLM states of width ``hidden``."""
-    widths = {
-        "tokens": num_tokens * dim,
-        "llm_states": num_tokens * hidden,
-        "sentence": SENTENCE_DIM,
-        "tokens_sentence": num_tokens * dim + SENTENCE_DIM,
-    }
-    if presence_input not in widths:
-        raise ValueError(f"unknown presence input {presence_input!r}; one of {sorted(widths)}")
-    return widths[presence_input]
+    widths = {"tokens": num_tokens * dim, "states": num_tokens * hidden, "sentence": SENTENCE_DIM}
+    return sum(widths[part] for part in _parts(presence_input))
 
 
 def request_features(
@@ -59,15 +70,12 @@ def request_features(
     ``(Q, K, D)`` or the LLM ``states`` ``(Q, K, H)`` side by side, the sentence embedding of
     each of ``instructions`` (the requests as the LLM reads them), or T and it side by side."""
     parts = []
-    if presence_input in ("tokens", "tokens_sentence"):
-        parts.append(PresenceHead.token_features(tokens))
-    elif presence_input == "llm_states":
-        parts.append(PresenceHead.token_features(states))
-    if reads_sentence(presence_input):
-        device = parts[0].device if parts else torch.device("cpu")
-        parts.append(sentence_encoder()(instructions).to(device))
-    if not parts:
-        raise ValueError(f"unknown presence input {presence_input!r}")
+    for part in _parts(presence_input):
+        if part == "sentence":
+            device = parts[0].device if parts else torch.device("cpu")
+            parts.append(sentence_encoder()(instructions).to(device))
+        else:
+            parts.append(PresenceHead.token_features(tokens if part == "tokens" else states))
     return torch.cat(parts, dim=1)
 
 

@@ -126,6 +126,15 @@ def training_steps(
             *overrides,
         )
 
+    # The presence head, fitted on the frozen stage-2 model.
+    def presence_cmd(output: Path, *overrides: str) -> tuple[str, ...]:
+        return _module(
+            "voxafford_core.training.presence",
+            *("--config", str(config), "--checkpoint", str(work / MASKS)),
+            *("--output", str(output), f"data_dir={train}"),
+            *overrides,
+        )
+
     steps = [
         Step(
             "data: training shapes",
@@ -171,25 +180,15 @@ def training_steps(
             work / MASKS,
             train_cmd("2", s1b),
         ),
-        Step(
-            "stage 3: the presence head",
-            work / MODEL,
-            _module(
-                "voxafford_core.training.presence",
-                *("--config", str(config), "--checkpoint", str(work / MASKS)),
-                *("--output", str(work / MODEL.parent), f"data_dir={train}"),
-            ),
-        ),
+        Step("stage 3: the presence head", work / MODEL, presence_cmd(work / MODEL.parent)),
     ]
     for presence_input in heads:
         steps.append(
             Step(
                 f"{head_name(presence_input)}: the presence head again, on {presence_input}",
                 work / head_model(presence_input),
-                _module(
-                    "voxafford_core.training.presence",
-                    *("--config", str(config), "--checkpoint", str(work / MASKS)),
-                    *("--output", str(work / head_name(presence_input)), f"data_dir={train}"),
+                presence_cmd(
+                    work / head_name(presence_input),
                     f"presence.affordance_input={presence_input}",
                 ),
             )

@@ -209,6 +209,23 @@ def test_a_classifier_fit_learns_separable_classes_and_reports_held_out_rows():
         presence.fit_classifier(layer, features, labels, torch.zeros(600, dtype=bool), cfg)
 
 
+def test_every_configurable_input_has_its_parts_and_widths():
+    from voxafford_core.modeling.config import PRESENCE_INPUTS
+    from voxafford_core.modeling.presence import INPUT_PARTS, reads_sentence
+
+    assert tuple(INPUT_PARTS) == PRESENCE_INPUTS
+    widths = {p: request_width(p, num_tokens=3, dim=8, hidden=20) for p in PRESENCE_INPUTS}
+    assert widths == {
+        "tokens": 24,
+        "llm_states": 60,
+        "sentence": SENTENCE_DIM,
+        "tokens_sentence": 24 + SENTENCE_DIM,
+    }
+    assert [p for p in PRESENCE_INPUTS if reads_sentence(p)] == ["sentence", "tokens_sentence"]
+    with pytest.raises(ValueError, match="unknown presence input"):
+        request_width("T", num_tokens=3, dim=8, hidden=20)
+
+
 def test_presence_config_rejects_bad_values():
     with pytest.raises(ValueError, match="instructions"):
         PresenceConfig(instructions=0)
