@@ -222,13 +222,14 @@ def test_a_looped_bag_is_served_from_its_new_pass(served) -> None:
     # Last in this file: the loop leaves the node holding frames of whichever pass it stopped
     # in, and the tests above judge the bag's last frames.
     reader = BagReader(DATA / "bag")
+    stamps = []  # header stamps of a pass's clouds, in replay order
     last = {}  # each camera's newest stamp in a pass
-    count = 0  # clouds in a pass
     for message in reader.messages(CLOUDS):
         msg = deserialize_message(message.data, PointCloud2)
-        last[message.topic] = stamp_to_ns(msg.header.stamp)
-        count += 1
+        stamps.append(stamp_to_ns(msg.header.stamp))
+        last[message.topic] = stamps[-1]
     reader.close()
+    count = len(stamps)
     newest_of_a_pass = min(last.values())
     node = served.node
     player = served.play(loop=True)
@@ -238,21 +239,27 @@ def test_a_looped_bag_is_served_from_its_new_pass(served) -> None:
         def early_in_a_new_pass_with_every_camera() -> bool:
             # The clock has gone back and is still well before the last pass's newest stamps,
             # which a synchroniser that kept them would now hold as "newest".
+            before = player.published
             now = served.now_ns()
-            if player.published <= count or now > newest_of_a_pass - 500_000_000:
+            if before <= count or now > newest_of_a_pass - 500_000_000:
                 return False
             latest = node.sync.latest(now)
-            if len(latest.items) < 3:
+            after = player.published  # every cloud the node holds was published by now
+            if len(latest.items) < 3 or (before - 1) // count != (after - 1) // count:
                 return False
-            seen.update(now=now, stamps=dict(latest.stamps_ns))
+            in_pass = after - (after - 1) // count * count  # clouds of this pass published
+            if in_pass > count - len(CLOUDS):  # the last round is out: nothing to tell apart
+                return False
+            seen.update(now=now, stamps=dict(latest.stamps_ns), newest=max(stamps[:in_pass]))
             return True
 
         assert wait_until(early_in_a_new_pass_with_every_camera, 60.0), (
             "never saw all three cameras early in a new pass of the loop"
         )
-        # A cloud may arrive a little before bag_play's /clock catches up with its stamp; a
-        # cloud kept from the last pass would be more than 0.5 s ahead (see the wait above).
-        assert all(s <= seen["now"] + 400_000_000 for s in seen["stamps"].values()), seen
+        # Only clouds this pass has replayed so far: a cloud kept from the last pass would carry
+        # one of its final stamps. The node's /clock may lag the clouds on a loaded machine, so
+        # the bound is the replay's progress, not the clock.
+        assert all(s <= seen["newest"] for s in seen["stamps"].values()), seen
         assert all(seen["now"] - s <= 1_500_000_000 for s in seen["stamps"].values()), seen
         reply = served.detect("hold the mug")
         assert reply.success, reply.message
