@@ -52,18 +52,21 @@ def predict(args: argparse.Namespace) -> int:
 
     predictor = AffordancePredictor.from_checkpoint(args.checkpoint)
     meshes = load_labelled(args.out)
-    records = evaluate_handles(predictor, meshes, load_handle_queries())
+    relative = args.relative_threshold
+    records = evaluate_handles(predictor, meshes, load_handle_queries(), relative)
     by_name = {m.definition.name: m for m in meshes}
+    rel = f" | IoU, threshold min(0.4, {relative:g} x best)" if relative > 0 else ""
     print(
         "| mesh | category | handle IoU (mean of phrases) | all-positive IoU | presence head: "
-        "seen as, mean presence |"
+        f"seen as, mean presence{rel} |"
     )
-    print("| --- | --- | ---: | ---: | --- |")
+    print("| --- | --- | ---: | ---: | ---" + (" | ---:" if relative > 0 else "") + " |")
     for r in records:
         seen = f"{r['seen_as']}, {np.mean(r['presence']):.2f}" if "presence" in r else "no head"
+        tail = f" | {r['mean_iou_relative']:.3f}" if relative > 0 else ""
         print(
             f"| {r['name']} | {r['category']} | {r['mean_iou']:.3f} | "
-            f"{r['all_positive_iou']:.3f} | {seen} |"
+            f"{r['all_positive_iou']:.3f} | {seen}{tail} |"
         )
         if args.renders:
             render_handle_predictions(
@@ -72,12 +75,18 @@ def predict(args: argparse.Namespace) -> int:
     mean = float(np.mean([r["mean_iou"] for r in records]))
     base = float(np.mean([r["all_positive_iou"] for r in records]))
     print(f"mean over {len(records)} meshes: {mean:.3f} (all-positive {base:.3f})")
+    mean_relative = None
+    if relative > 0:
+        mean_relative = float(np.mean([r["mean_iou_relative"] for r in records]))
+        print(f"with the threshold min(0.4, {relative:g} x best): {mean_relative:.3f}")
     if args.results:
         summary = {
             "checkpoint": args.checkpoint or "shipped",
             "threshold": 0.4,
             "mean_iou": mean,
             "all_positive_iou": base,
+            **({} if mean_relative is None else {"mean_iou_relative": mean_relative}),
+            "relative_threshold": relative,
             "meshes": [{k: v for k, v in r.items() if k != "scores"} for r in records],
         }
         Path(args.results).parent.mkdir(parents=True, exist_ok=True)
@@ -99,7 +108,17 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--checkpoint", default=None, help="checkpoint (default: the shipped)")
     parser.add_argument("--results", default=None, help="--predict: write the IoUs (JSON) here")
+    parser.add_argument(
+        "--relative-threshold",
+        type=float,
+        default=0.0,
+        metavar="R",
+        help="--predict: also the IoU of each mask with the threshold min(0.4, R x the query's "
+        "best score) (0: not)",
+    )
     args = parser.parse_args(argv)
+    if not 0.0 <= args.relative_threshold <= 1.0:
+        parser.error(f"--relative-threshold must be in [0, 1], got {args.relative_threshold}")
     if args.predict:
         return predict(args)
     definitions = load_definitions(args.regions)

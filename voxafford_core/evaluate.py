@@ -64,6 +64,7 @@ from voxafford_core.metrics import (
     ClassMetrics,
     InstanceMetrics,
     all_positive_masks,
+    relative_mask,
 )
 
 PRED_THRESHOLD = 0.4
@@ -339,6 +340,7 @@ def evaluate(
     name_object: bool = True,
     progress: bool = True,
     pairs: Collection[tuple[str, str]] | None = None,
+    relative_threshold: float = 0.0,
 ) -> tuple[dict, list[dict]]:
     """Metrics and per-instance records.
 
@@ -352,7 +354,10 @@ def evaluate(
     presence probability, and ``"class_masks_only"`` holds the class level of the mask scores
     alone; the instance level always scores the masks. With a :class:`QuerySet` also
     ``"by_family"``: ``{family: {"instances", "mIoU", "all_positive_mIoU"}}`` (instance level;
-    ``"unnamed"`` gathers the phrasings that do not name the object).
+    ``"unnamed"`` gathers the phrasings that do not name the object). With
+    ``relative_threshold`` > 0 also ``"instance_relative"``: the instance level of the same
+    scores with each mask's threshold ``min(0.4, relative_threshold * its best score)``
+    (:func:`voxafford_core.metrics.relative_mask`), and each record's ``"iou_relative"``.
 
     ``predictor`` has ``set_scene(points)`` and ``query(list[str]) -> (Q, N)`` scores.
     ``pairs``: only these (category, affordance) instances (``split="ood"``: :data:`OOD_PAIRS`).
@@ -372,6 +377,8 @@ def evaluate(
         InstanceMetrics(pred_threshold=PRED_THRESHOLD),
     )
     base_cls, base_inst = ClassMetrics(num_classes=len(OPENAD_CLASSES)), InstanceMetrics()
+    relative_inst = InstanceMetrics()
+    relative_mask(np.zeros(1), PRED_THRESHOLD, relative_threshold)  # a bad value fails first
     present_cls = ClassMetrics(num_classes=len(OPENAD_CLASSES))
     masks_cls = ClassMetrics(num_classes=len(OPENAD_CLASSES))
     has_presence = getattr(predictor, "has_presence", False)
@@ -413,6 +420,10 @@ def evaluate(
             (iou,) = inst.update(pred, gt)
             (base_iou,) = base_inst.update(everything[a], gt)
             q = picked[a]
+            extra = {}
+            if relative_threshold > 0:
+                mask = relative_mask(pred, PRED_THRESHOLD, relative_threshold)
+                (extra["iou_relative"],) = relative_inst.update(mask, gt)
             records.append(
                 {
                     "index": i,
@@ -428,6 +439,7 @@ def evaluate(
                     "family": q.family if q is not None else "",
                     "names_object": q.names_object if q is not None else name_object,
                     "scores": pred.astype(np.float32),
+                    **extra,
                 }
             )
     model = {"class": cls.compute(), "instance": inst.compute()}
@@ -442,6 +454,8 @@ def evaluate(
     }
     if has_presence:
         metrics["class_masks_only"] = masks_cls.compute()
+    if relative_threshold > 0:
+        metrics["instance_relative"] = {**relative_inst.compute(), "relative": relative_threshold}
     if isinstance(queries, QuerySet):
         metrics["by_family"] = _by_family(records)
     return metrics, records
@@ -499,6 +513,9 @@ def format_tables(metrics: dict, title: str = "") -> str:
     lines += ["", "| | mIoU^i | mAcc^i | mPrec^i | mRec^i | mAP50^i |"]
     lines += ["| --- | ---: | ---: | ---: | ---: | ---: |"]
     lines += [row(name, m["instance"], ikeys) for name, m in rows]
+    if "instance_relative" in metrics:
+        r = metrics["instance_relative"]
+        lines.append(row(f"threshold min(0.4, {r['relative']:g} x best)", r, ikeys))
     if "by_family" in metrics:
         lines += ["", "| family | instances | mIoU^i | all-positive | margin |"]
         lines += ["| --- | ---: | ---: | ---: | ---: |"]
@@ -580,6 +597,14 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--threads", type=int, default=0, help="torch CPU threads (0: torch's default)"
     )
+    parser.add_argument(
+        "--relative-threshold",
+        type=float,
+        default=0.0,
+        metavar="R",
+        help="also score each mask with the threshold min(0.4, R x its best score) "
+        "(instance_relative in the JSON; 0: not)",
+    )
     return parser.parse_args(argv)
 
 
@@ -592,6 +617,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, dict[str, float]]:
     args = _parse(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    if not 0.0 <= args.relative_threshold <= 1.0:
+        raise SystemExit(f"--relative-threshold must be in [0, 1], got {args.relative_threshold}")
     if args.samplings < 1:
         raise SystemExit(f"--samplings must be at least 1, got {args.samplings}")
     # The tokens of an instruction do not depend on the cloud (with the LLM reading the
@@ -612,6 +639,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, dict[str, float]]:
         queries=queries,
         seed=args.seed,
         name_object=not args.unnamed,
+        relative_threshold=args.relative_threshold,
     )
     title = f"{args.split}-set, {args.view} view: {len(clouds)} clouds, {len(records)} instances"
     if isinstance(queries, QuerySet):

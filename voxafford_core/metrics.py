@@ -38,6 +38,7 @@ __all__ = [
     "all_positive_masks",
     "class_level",
     "instance_level",
+    "relative_mask",
 ]
 
 NONE_CLASS = 18
@@ -137,6 +138,21 @@ def all_positive_masks(num_points: int, num_affordances: int = NONE_CLASS) -> np
     points positive for each of ``num_affordances`` queried affordances, ``(A, N)`` booleans
     (:meth:`ClassMetrics.update_masks`; one row of it is an instance's all-positive mask)."""
     return np.ones((num_affordances, num_points), dtype=bool)
+
+
+def relative_mask(scores: np.ndarray, threshold: float, relative: float) -> np.ndarray:
+    """A mask whose threshold follows each query's best score: ``scores > min(threshold,
+    relative * max(scores))`` along the last axis (one query a row); ``relative`` 0 is the fixed
+    ``scores > threshold``. A query whose best point scores at least ``threshold / relative``
+    keeps the fixed threshold; on one that scores lower everywhere (an object unlike the
+    training shapes) the threshold drops with it."""
+    scores = np.asarray(scores)
+    if not np.isfinite(relative) or not 0.0 <= relative <= 1.0:
+        raise ValueError(f"relative must be in [0, 1], got {relative!r}")
+    if relative == 0.0 or scores.shape[-1] == 0:
+        return scores > threshold
+    best = scores.max(axis=-1, keepdims=True)
+    return scores > np.minimum(threshold, relative * best)
 
 
 def class_level(

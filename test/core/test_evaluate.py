@@ -125,6 +125,37 @@ def test_metrics_of_a_hand_computed_case():
     assert "| model | 50.00 |" in format_tables({k: metrics[k] for k in ("class", "instance")})
 
 
+def test_a_relative_threshold_is_scored_beside_the_fixed_one():
+    # grasp's best point scores 0.3: nothing passes 0.4, but min(0.4, 0.5 x 0.3) keeps its two
+    # handle points; contain's best is 0.8, so its threshold stays 0.4.
+    fake = FakePredictor(
+        [{"grasp": np.array([0.3, 0.2, 0.1, 0.0]), "contain": np.array([0.0, 0.0, 0.8, 0.6])}]
+    )
+    metrics, records = evaluate(
+        fake,
+        [_mug_cloud()],
+        split="open",
+        queries=_queries(),
+        progress=False,
+        relative_threshold=0.5,
+    )
+    assert metrics["instance"]["mIoU"] == pytest.approx(25.0)  # grasp 0, contain 1/2
+    assert metrics["instance_relative"]["mIoU"] == pytest.approx(75.0)  # grasp 1, contain 1/2
+    assert metrics["instance_relative"]["relative"] == 0.5
+    assert [(r["iou"], r["iou_relative"]) for r in records] == [(0.0, 1.0), (0.5, 0.5)]
+    assert "| threshold min(0.4, 0.5 x best) | 75.00 |" in format_tables(metrics)
+    plain, records = evaluate(
+        fake.__class__(fake.answers),
+        [_mug_cloud()],
+        split="open",
+        queries=_queries(),
+        progress=False,
+    )
+    assert "instance_relative" not in plain and "iou_relative" not in records[0]
+    with pytest.raises(ValueError, match="relative must be in"):
+        evaluate(fake, [_mug_cloud()], split="open", queries=_queries(), relative_threshold=2.0)
+
+
 def test_several_phrases_are_averaged():
     cloud = EvalCloud(
         "s",

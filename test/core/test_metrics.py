@@ -11,6 +11,7 @@ from voxafford_core.metrics import (
     affordance_metrics,
     class_level,
     instance_level,
+    relative_mask,
 )
 
 
@@ -125,3 +126,16 @@ def test_class_masks_generalise_labels_and_score_the_all_positive_baseline() -> 
         base.update_masks(np.ones((5, 8), bool), gt)
     with pytest.raises(ValueError, match="points"):
         base.update_masks(np.ones((3, 7), bool), gt)
+
+
+def test_a_relative_mask_follows_the_best_score_only_below_twice_the_threshold() -> None:
+    scores = np.array([[0.9, 0.5, 0.41, 0.3], [0.3, 0.2, 0.14, 0.0], [0.0, 0.0, 0.0, 0.0]])
+    got = relative_mask(scores, 0.4, 0.5)
+    assert got[0].tolist() == [True, True, True, False]  # best 0.9: the fixed 0.4
+    assert got[1].tolist() == [True, True, False, False]  # best 0.3: above 0.15
+    assert not got[2].any()  # nothing scores: nothing marked
+    assert (relative_mask(scores, 0.4, 0.0) == (scores > 0.4)).all()
+    assert relative_mask(scores[1], 0.4, 0.5).tolist() == got[1].tolist()  # one query
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="relative must be in"):
+            relative_mask(scores, 0.4, bad)

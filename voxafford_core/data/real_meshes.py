@@ -835,7 +835,10 @@ def _iou(pred: np.ndarray, gt: np.ndarray) -> float:
 
 
 def evaluate_handles(
-    predictor, meshes: Sequence[LabelledMesh], queries: dict[str, list[str]]
+    predictor,
+    meshes: Sequence[LabelledMesh],
+    queries: dict[str, list[str]],
+    relative_threshold: float = 0.0,
 ) -> list[dict]:
     """IoU of each handle-type query on each mesh that has a handle.
 
@@ -844,8 +847,13 @@ def evaluate_handles(
     ``score > 0.4``. One record per mesh: ``{"name", "category", "phrases", "iou" (per phrase),
     "mean_iou", "all_positive_iou", "scores" (Q, N)}``; with a presence head
     (``predictor.has_presence``) also ``"presence"`` (per phrase) and ``"seen_as"``, the
-    category the head takes the mesh for.
+    category the head takes the mesh for. With ``relative_threshold`` > 0 also
+    ``"iou_relative"`` and ``"mean_iou_relative"``, the masks ``score > min(0.4,
+    relative_threshold * the query's best score)`` (:func:`voxafford_core.metrics.relative_mask`).
     """
+    from voxafford_core.metrics import relative_mask
+
+    relative_mask(np.zeros(1), PRED_THRESHOLD, relative_threshold)  # a bad value fails first
     records = []
     for m in meshes:
         d = m.definition
@@ -865,6 +873,11 @@ def evaluate_handles(
             scores = predictor.query(phrases)
         scores = np.asarray(scores, dtype=np.float32)
         ious = [_iou(s > PRED_THRESHOLD, gt) for s in scores]
+        if relative_threshold > 0:
+            relative = [
+                _iou(relative_mask(s, PRED_THRESHOLD, relative_threshold), gt) for s in scores
+            ]
+            extra.update(iou_relative=relative, mean_iou_relative=float(np.mean(relative)))
         records.append(
             {
                 "name": d.name,

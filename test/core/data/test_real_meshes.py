@@ -305,6 +305,15 @@ def test_handle_evaluation_scores_a_perfect_and_an_all_positive_predictor() -> N
         r["seen_as"] == "mug" and r["presence"] == [0.25] * len(r["phrases"]) for r in records
     )
 
+    class FaintOracle(Oracle):  # right everywhere, but its best score is 0.3
+        def query(self, texts):
+            return 0.3 * super().query(texts)
+
+    records = evaluate_handles(FaintOracle(), meshes, queries, relative_threshold=0.5)
+    assert all(r["mean_iou"] == 0.0 for r in records)  # nothing passes 0.4
+    assert all(r["mean_iou_relative"] == 1.0 for r in records)  # min(0.4, 0.15)
+    assert "mean_iou_relative" not in evaluate_handles(FaintOracle(), meshes, queries)[0]
+
 
 # --- reproducibility -------------------------------------------------------------------------
 
