@@ -479,6 +479,8 @@ def _by_family(records: Sequence[dict]) -> dict[str, dict[str, float]]:
 
 RECORD_KEYS = ("split", "shape_id", "category", "view", "view_id", "affordance", "iou")
 """What ``--records`` keeps of a record: enough to pair two models' instances."""
+OPTIONAL_RECORD_KEYS = ("iou_relative",)
+"""What ``--records`` also keeps where a record has it (``--relative-threshold``)."""
 
 
 def write_records(path: str | Path, records: Sequence[dict]) -> None:
@@ -488,7 +490,9 @@ def write_records(path: str | Path, records: Sequence[dict]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("w") as f:
         for rec in records:
-            f.write(json.dumps({k: rec[k] for k in RECORD_KEYS}) + "\n")
+            row = {k: rec[k] for k in RECORD_KEYS}
+            row.update({k: rec[k] for k in OPTIONAL_RECORD_KEYS if k in rec})
+            f.write(json.dumps(row) + "\n")
 
 
 def format_tables(metrics: dict, title: str = "") -> str:

@@ -21,6 +21,7 @@ from voxafford_core.evaluate import (
     load_queries,
     main,
     query_texts,
+    write_records,
 )
 
 TAGGED = {a: f"<{a}>" for a in AFFORDANCES}
@@ -125,7 +126,7 @@ def test_metrics_of_a_hand_computed_case():
     assert "| model | 50.00 |" in format_tables({k: metrics[k] for k in ("class", "instance")})
 
 
-def test_a_relative_threshold_is_scored_beside_the_fixed_one():
+def test_a_relative_threshold_is_scored_beside_the_fixed_one(tmp_path):
     # grasp's best point scores 0.3: nothing passes 0.4, but min(0.4, 0.5 x 0.3) keeps its two
     # handle points; contain's best is 0.8, so its threshold stays 0.4.
     fake = FakePredictor(
@@ -144,6 +145,9 @@ def test_a_relative_threshold_is_scored_beside_the_fixed_one():
     assert metrics["instance_relative"]["relative"] == 0.5
     assert [(r["iou"], r["iou_relative"]) for r in records] == [(0.0, 1.0), (0.5, 0.5)]
     assert "| threshold min(0.4, 0.5 x best) | 75.00 |" in format_tables(metrics)
+    write_records(tmp_path / "r.jsonl", records)  # compare can pair either IoU
+    kept = [json.loads(line) for line in (tmp_path / "r.jsonl").read_text().splitlines()]
+    assert [(r["iou"], r["iou_relative"]) for r in kept] == [(0.0, 1.0), (0.5, 0.5)]
     plain, records = evaluate(
         fake.__class__(fake.answers),
         [_mug_cloud()],
