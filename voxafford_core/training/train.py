@@ -429,18 +429,13 @@ def affordance_token_states(
     return states
 
 
-def _fit_token_projection_on_text(cfg, model, accelerator, data, part_prompts) -> None:
-    """``stage2.text_fit_instructions``: the token projection trained on that many training
-    instructions' affordance-token states toward their parts' stage-1 prompts
-    (:func:`fits.fit_token_projection`), one target per category and distinct part set."""
-    sc = cfg.stage2
-    items = text_fit_instructions(
-        data.dataset.samples,
-        sc.text_fit_instructions,
-        seed=cfg.seed,
-        style=cfg.instructions,
-        told_fraction=sc.told_fraction,
-    )
+def text_fit_targets(
+    items: Sequence[tuple[str, str, str]], part_prompts: PartPrompts
+) -> tuple[list[tuple[str, str, str]], torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The text fit's targets for instructions ``(text, category, affordance)``: one raw
+    stage-1 prompt per category and distinct part set (:func:`prompt_targets`). Returns the
+    instructions that have one, each one's row ``target_index (Q,)`` of ``targets (M, D)``, and
+    each target's category index ``group_of (M,)``."""
     keys = sorted({(c, a) for _, c, a in items})
     raw, valid = prompt_targets(part_prompts.raw_table(), keys)
     row_of, rows, group_names = {}, [], []
@@ -453,8 +448,29 @@ def _fit_token_projection_on_text(cfg, model, accelerator, data, part_prompts) -
             rows.append(target)
             group_names.append(key[0])
         row_of[key] = row_of[parts]
-    items = [it for it in items if (it[1], it[2]) in row_of]
+    kept = [it for it in items if (it[1], it[2]) in row_of]
     categories = sorted(set(group_names))
+    return (
+        kept,
+        torch.tensor([row_of[(c, a)] for _, c, a in kept], dtype=torch.long),
+        torch.stack(rows),
+        torch.tensor([categories.index(c) for c in group_names], dtype=torch.long),
+    )
+
+
+def _fit_token_projection_on_text(cfg, model, accelerator, data, part_prompts) -> None:
+    """``stage2.text_fit_instructions``: the token projection trained on that many training
+    instructions' affordance-token states toward their parts' stage-1 prompts
+    (:func:`fits.fit_token_projection`), one target per category and distinct part set."""
+    sc = cfg.stage2
+    items = text_fit_instructions(
+        data.dataset.samples,
+        sc.text_fit_instructions,
+        seed=cfg.seed,
+        style=cfg.instructions,
+        told_fraction=sc.told_fraction,
+    )
+    items, target_index, targets, group_of = text_fit_targets(items, part_prompts)
     dev = accelerator.device
     was_training = model.training
     model.eval()
@@ -470,9 +486,9 @@ def _fit_token_projection_on_text(cfg, model, accelerator, data, part_prompts) -
     result = fits.fit_token_projection(
         model,
         states.to(dev),
-        torch.tensor([row_of[(c, a)] for _, c, a in items]),
-        torch.stack(rows),
-        torch.tensor([categories.index(c) for c in group_names]),
+        target_index,
+        targets,
+        group_of,
         part_prompts.norm_weight,
         part_prompts.norm_bias,
         steps=sc.text_fit_steps,
@@ -483,7 +499,7 @@ def _fit_token_projection_on_text(cfg, model, accelerator, data, part_prompts) -
     bar.close()
     model.train(was_training)
     accelerator.print(
-        f"[stage2] token projection fitted to {len(items)} instructions ({len(rows)} targets): "
+        f"[stage2] token projection fitted to {len(items)} instructions ({len(targets)} targets): "
         f"loss {result['loss']:.3f}, nearest target their own {result['accuracy']:.3f}"
     )
 
