@@ -39,6 +39,7 @@ from voxafford_core.training.train import (
     prompt_targets,
     run,
     save_part_prompts,
+    text_fit_targets,
 )
 
 REPO = Path(__file__).resolve().parents[3]
@@ -734,3 +735,26 @@ def test_stretch_changes_proportions_within_its_range_and_keeps_the_unit_sphere(
     assert np.array_equal(again, first)  # the training run's generator decides: resumable
     with pytest.raises(ValueError, match="stretch"):
         StageConfig(stretch=-0.1)
+
+
+def test_the_text_fit_has_one_target_per_category_and_part_set() -> None:
+    raw = torch.arange(12, dtype=torch.float32).reshape(3, 4)
+    prompts = PartPrompts(
+        ["mug/handle", "mug/body", "knife/handle"], raw, torch.ones(4), torch.zeros(4)
+    )
+    items = [
+        ("grab the mug", "mug", "grasp"),  # mug/handle
+        ("lift the mug", "mug", "lift"),  # mug/handle too: the same target
+        ("hold the mug", "mug", "wrap_grasp"),  # mug/body
+        ("move the mug", "mug", "move"),  # body and handle: their mean
+        ("fill the mug", "mug", "contain"),  # mug/inner has no prompt: left out
+        ("grab the knife", "knife", "grasp"),
+    ]
+    kept, index, targets, group_of = text_fit_targets(items, prompts)
+    assert [t for t, _, _ in kept] == [t for t, _, a in items if a != "contain"]
+    assert index[0] == index[1] and len(set(index.tolist())) == 4 and targets.shape == (4, 4)
+    assert torch.equal(targets[index[0]], raw[0]) and torch.equal(targets[index[2]], raw[1])
+    assert torch.equal(targets[index[3]], raw[:2].mean(0)) and torch.equal(
+        targets[index[4]], raw[2]
+    )
+    assert group_of[index[0]] == group_of[index[2]] != group_of[index[4]]  # mug, mug, knife
