@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -56,6 +55,7 @@ from voxafford_core.modeling.common import MLP
 from voxafford_core.modeling.sentence_encoder import SENTENCE_DIM, sentence_encoder
 from voxafford_core.modeling.voxafford import TokenProjection
 from voxafford_core.predictor import DEFAULT_CHECKPOINT
+from voxafford_core.training import fits
 from voxafford_core.training.config import load_config
 from voxafford_core.training.train import (
     PART_PROMPTS_FILE,
@@ -102,46 +102,14 @@ class Projection(nn.Module):
         return tokens
 
 
-def fit(
-    projection: Projection,
-    states: torch.Tensor,
-    sentences: torch.Tensor,
-    target_index: torch.Tensor,
-    targets: torch.Tensor,
-    *,
-    steps: int,
-    seed: int,
-    lr: float = 1e-3,
-    batch_size: int = 128,
-    weight_decay: float = 1e-4,
-) -> None:
-    """The recipe's text-fit objective and optimiser (``fits.fit_token_projection``)."""
-    scale = targets.var(0).mean().clamp_min(1e-12)
-    optimiser = torch.optim.AdamW(projection.parameters(), lr=lr, weight_decay=weight_decay)
-    gen = torch.Generator().manual_seed(seed)
-    q = len(states)
-    for step in range(steps):
-        for group in optimiser.param_groups:
-            group["lr"] = lr * 0.5 * (1.0 + math.cos(math.pi * step / steps))
-        rows = torch.randint(q, (min(batch_size, q),), generator=gen)
-        raw = projection(states[rows], sentences[rows]).mean(dim=1)
-        loss = (raw - targets[target_index[rows]]).pow(2).mean() / scale
-        optimiser.zero_grad(set_to_none=True)
-        loss.backward()
-        optimiser.step()
-
-
 @torch.no_grad()
 def judge(projection, states, sentences, target_index, targets, group_of, norm) -> dict:
     """The share of instructions whose normalised prompt is nearest their own target among
-    their category's, and the mean squared distance to it."""
+    their category's (the recipe's text-fit accuracy), and the mean squared distance to it."""
     prompts = F.layer_norm(projection(states, sentences).mean(dim=1), (targets.shape[1],), *norm)
     table = F.layer_norm(targets, (targets.shape[1],), *norm)
-    distance = torch.cdist(prompts, table).pow(2) / targets.shape[1]
-    other = group_of[None, :] != group_of[target_index][:, None]
-    distance_in = distance.masked_fill(other, float("inf"))
-    nearest = (distance_in.argmin(dim=1) == target_index).float().mean()
-    own = distance[torch.arange(len(target_index)), target_index].mean()
+    nearest = fits.nearest_own_target(prompts, target_index, table, group_of).float().mean()
+    own = (prompts - table[target_index]).pow(2).mean()
     return {"nearest": round(float(nearest), 3), "distance": round(float(own), 3)}
 
 
@@ -214,16 +182,22 @@ def main(argv: list[str] | None = None) -> int:
     out: dict[str, dict[str, dict[str, float]]] = {}
     hidden, k = train[0].shape[2], train[0].shape[1]
     dim = train[3].shape[1]
+    states, sentences, index, targets = train[:4]
     for kind in INPUTS:
         torch.manual_seed(cfg.model_seed)
         projection = Projection(kind, hidden, dim, k)
-        projection.calibrate(train[0], train[1])
-        fit(projection, *train[:4], steps=sc.text_fit_steps, seed=cfg.seed)
+        projection.calibrate(states, sentences)
+        fits.train_prompt_projection(
+            lambda rows, p=projection: p(states[rows], sentences[rows]).mean(dim=1),
+            list(projection.parameters()),
+            index,
+            targets,
+            steps=sc.text_fit_steps,
+            seed=cfg.seed,
+        )
         row = {"training": judge(projection, *train, norm)}
-        for name, s in sets.items():
-            s_index, s_targets, s_groups = s[2], s[3], s[4]
-            # Each set's own targets: the same prompts, indexed over the pairs it asks.
-            row[name] = judge(projection, s[0], s[1], s_index, s_targets, s_groups, norm)
+        for name, s in sets.items():  # each set's own targets, over the pairs it asks
+            row[name] = judge(projection, *s, norm)
         out[kind] = row
         cells = [f"{v['nearest']:.3f} nearest, {v['distance']:.3f} dist" for v in row.values()]
         print(f"{kind:16s} " + " ".join(f"{c:>28s}" for c in cells), flush=True)

@@ -64,6 +64,7 @@ from voxafford_core.metrics import (
     ClassMetrics,
     InstanceMetrics,
     all_positive_masks,
+    check_relative,
     relative_mask,
 )
 
@@ -378,7 +379,7 @@ def evaluate(
     )
     base_cls, base_inst = ClassMetrics(num_classes=len(OPENAD_CLASSES)), InstanceMetrics()
     relative_inst = InstanceMetrics()
-    relative_mask(np.zeros(1), PRED_THRESHOLD, relative_threshold)  # a bad value fails first
+    check_relative(relative_threshold)
     present_cls = ClassMetrics(num_classes=len(OPENAD_CLASSES))
     masks_cls = ClassMetrics(num_classes=len(OPENAD_CLASSES))
     has_presence = getattr(predictor, "has_presence", False)

@@ -36,6 +36,7 @@ __all__ = [
     "InstanceMetrics",
     "affordance_metrics",
     "all_positive_masks",
+    "check_relative",
     "class_level",
     "instance_level",
     "relative_mask",
@@ -140,6 +141,12 @@ def all_positive_masks(num_points: int, num_affordances: int = NONE_CLASS) -> np
     return np.ones((num_affordances, num_points), dtype=bool)
 
 
+def check_relative(relative: float) -> None:
+    """Raise ``ValueError`` unless ``relative`` is a factor of :func:`relative_mask` (in [0, 1])."""
+    if not np.isfinite(relative) or not 0.0 <= relative <= 1.0:
+        raise ValueError(f"relative must be in [0, 1], got {relative!r}")
+
+
 def relative_mask(scores: np.ndarray, threshold: float, relative: float) -> np.ndarray:
     """A mask whose threshold follows each query's best score: ``scores > min(threshold,
     relative * max(scores))`` along the last axis (one query a row); ``relative`` 0 is the fixed
@@ -147,8 +154,7 @@ def relative_mask(scores: np.ndarray, threshold: float, relative: float) -> np.n
     keeps the fixed threshold; on one that scores lower everywhere (an object unlike the
     training shapes) the threshold drops with it."""
     scores = np.asarray(scores)
-    if not np.isfinite(relative) or not 0.0 <= relative <= 1.0:
-        raise ValueError(f"relative must be in [0, 1], got {relative!r}")
+    check_relative(relative)
     if relative == 0.0 or scores.shape[-1] == 0:
         return scores > threshold
     best = scores.max(axis=-1, keepdims=True)

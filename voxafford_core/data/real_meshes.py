@@ -851,9 +851,9 @@ def evaluate_handles(
     ``"iou_relative"`` and ``"mean_iou_relative"``, the masks ``score > min(0.4,
     relative_threshold * the query's best score)`` (:func:`voxafford_core.metrics.relative_mask`).
     """
-    from voxafford_core.metrics import relative_mask
+    from voxafford_core.metrics import check_relative, relative_mask
 
-    relative_mask(np.zeros(1), PRED_THRESHOLD, relative_threshold)  # a bad value fails first
+    check_relative(relative_threshold)
     records = []
     for m in meshes:
         d = m.definition

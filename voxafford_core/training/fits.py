@@ -258,16 +258,67 @@ def fit_token_projection(
 
     target_prompts = normalise(targets)
     scale = targets.var(0).mean().clamp_min(1e-12)
-    other_group = group_of[None, :] != group_of[:, None]  # (M, M): row i's category differs
 
-    def objective(rows):
-        raw = projection(states[rows]).mean(dim=1)
-        return (raw - targets[target_index[rows]]).pow(2).mean() / scale, raw
+    def prompts(rows):
+        return projection(states[rows]).mean(dim=1)
 
     params = list(projection.mlp.parameters())
     was = [p.requires_grad for p in params]
     for p in params:
         p.requires_grad_(True)
+    train_prompt_projection(
+        prompts,
+        params,
+        target_index,
+        targets,
+        steps=steps,
+        lr=lr,
+        batch_size=batch_size,
+        weight_decay=weight_decay,
+        seed=seed,
+        progress=progress,
+    )
+    for p, w in zip(params, was):
+        p.requires_grad_(w)
+    with torch.no_grad():
+        losses, hits = [], 0
+        for start in range(0, q, 1024):
+            rows = torch.arange(start, min(start + 1024, q), device=dev)
+            raw = prompts(rows)
+            losses.append(float(prompt_loss(raw, targets[target_index[rows]], scale)) * len(rows))
+            nearest = nearest_own_target(
+                normalise(raw), target_index[rows], target_prompts, group_of
+            )
+            hits += int(nearest.sum())
+        model.prompt.reset_to_identity(norm_weight, norm_bias, share=aggregation_share)
+    return {"loss": sum(losses) / q, "accuracy": hits / q}
+
+
+def prompt_loss(raw: torch.Tensor, target: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """The text fit's loss: the squared error of raw prompts to their targets, relative to
+    ``scale`` (the targets' variance)."""
+    return (raw - target).pow(2).mean() / scale
+
+
+def train_prompt_projection(
+    prompts,
+    params: Sequence[torch.nn.Parameter],
+    target_index: torch.Tensor,
+    targets: torch.Tensor,
+    *,
+    steps: int,
+    lr: float = 1e-3,
+    batch_size: int = 128,
+    weight_decay: float = 1e-4,
+    seed: int = 0,
+    progress=None,
+) -> None:
+    """The text fit's optimisation: ``params`` by AdamW with a cosine schedule to zero so that
+    ``prompts(rows)``, the raw prompts ``(B, D)`` of instructions ``rows``, approach their
+    targets ``targets[target_index[rows]]`` (:func:`prompt_loss`), on random batches of
+    ``batch_size`` of the ``len(target_index)`` instructions (``seed``)."""
+    q, dev = len(target_index), target_index.device
+    scale = targets.var(0).mean().clamp_min(1e-12)
     optimiser = torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay)
     gen = torch.Generator().manual_seed(seed)
     for step in range(steps):
@@ -275,22 +326,20 @@ def fit_token_projection(
         for group in optimiser.param_groups:
             group["lr"] = lr_now
         rows = torch.randint(q, (min(batch_size, q),), generator=gen).to(dev)
-        loss, _ = objective(rows)
+        loss = prompt_loss(prompts(rows), targets[target_index[rows]], scale)
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         optimiser.step()
         if progress is not None:
             progress(step, float(loss.detach()))
-    for p, w in zip(params, was):
-        p.requires_grad_(w)
-    with torch.no_grad():
-        losses, hits = [], 0
-        for start in range(0, q, 1024):
-            rows = torch.arange(start, min(start + 1024, q), device=dev)
-            loss, raw = objective(rows)
-            losses.append(float(loss) * len(rows))
-            dist = torch.cdist(normalise(raw), target_prompts)
-            dist = dist.masked_fill(other_group[target_index[rows]], float("inf"))
-            hits += int((dist.argmin(dim=1) == target_index[rows]).sum())
-        model.prompt.reset_to_identity(norm_weight, norm_bias, share=aggregation_share)
-    return {"loss": sum(losses) / q, "accuracy": hits / q}
+
+
+def nearest_own_target(
+    prompts: torch.Tensor, target_index: torch.Tensor, targets: torch.Tensor, group_of: torch.Tensor
+) -> torch.Tensor:
+    """Whether each of ``prompts (Q, D)`` is nearest its own target ``targets[target_index]``
+    among the targets ``(M, D)`` of its category (``group_of (M,)``), as ``(Q,)`` booleans;
+    prompts and targets as the decoder reads them (after the LayerNorm)."""
+    dist = torch.cdist(prompts, targets)
+    other = group_of[None, :] != group_of[target_index][:, None]
+    return dist.masked_fill(other, float("inf")).argmin(dim=1) == target_index

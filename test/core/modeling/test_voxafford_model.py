@@ -399,6 +399,15 @@ def test_token_projection_fitted_on_text_sends_each_query_to_its_own_target():
         )
 
 
+def test_a_prompt_is_judged_against_its_own_category_targets_only():
+    targets = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.9, 0.0]])  # category 0, 0, 1
+    group_of = torch.tensor([0, 0, 1])
+    prompts = torch.tensor([[0.95, 0.0], [0.95, 0.0], [0.1, 0.0]])
+    # The first is nearest target 2 overall, but that is another category's: target 1 wins.
+    got = fits.nearest_own_target(prompts, torch.tensor([1, 0, 2]), targets, group_of)
+    assert got.tolist() == [True, False, True]
+
+
 def test_fitted_fusion_carries_what_the_fitted_head_misses():
     # A heavy ridge leaves the head's prompts far from their targets; the fusion's W_j, fitted
     # to those residuals from the geometry each token retrieves, close the gap exactly (six
