@@ -286,6 +286,10 @@ class AffordanceNode(Node):
         return dict(sorted(items.items())), left_out
 
     def _detect(self, query: str, object_name: str, threshold: float) -> Detection:
+        # A malformed query is answered as such before any camera is waited for or blamed.
+        problem = self.detector.check_query(query)
+        if problem is not None:
+            return Detection(False, problem, query=query if isinstance(query, str) else "")
         now_ns = self.get_clock().now().nanoseconds
         items, left_out = self._camera_set(now_ns)
         wait_s = self.detector_config.perception.camera_wait_s
